@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 
 from .follow import PAPER_PATHS, __doc__ as FOLLOW_DOC
 
@@ -37,5 +38,9 @@ def _main(args) -> int:
                       args.synthesis, args.model, args.gains, args.duration_s, args.freq_Hz)
     keys = [k for k in s if k.startswith("rms_") or k.startswith("measured_rms_d")] + ["wall_s"]
     print(json.dumps({k: s[k] for k in keys}, indent=2))
+    if s.get("steady_frames", 1) == 0:
+        print("warning: no swimmer reached the steady part of the path (arc length ≥ half the path) within the "
+              "run: the RMS measures are NaN; the loop did not converge (try --synthesis model, a longer "
+              "--duration-s, or check the model)", file=sys.stderr)
     print(f"wrote {args.out}/trajectory.csv, summary.json, paths.png")
     return 0

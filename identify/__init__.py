@@ -15,10 +15,12 @@ Installed as ``helixjax.identify`` (pyproject package-dir).  Modules, one concep
 
 from .api import FitConfig, FitResult, check_follows_field, fit_logs, fit_windows_batch, operating_point, prepare
 from .excite import design_excitation, read_program, simulate_log, truth_dict, write_program
-from .parametrization import PHYSICAL_NAMES, make_parametrization, mobility_from_theta, physical_values
+from .parametrization import (PHYSICAL_NAMES, make_parametrization, mobility_from_theta, mobility_values,
+                              perturbed_mobility, physical_values)
 
 __all__ = [
     "FitConfig", "FitResult", "fit_logs", "fit_windows_batch", "prepare", "check_follows_field", "operating_point",
     "design_excitation", "simulate_log", "write_program", "read_program", "truth_dict",
-    "make_parametrization", "mobility_from_theta", "physical_values", "PHYSICAL_NAMES",
+    "make_parametrization", "mobility_from_theta", "physical_values", "perturbed_mobility", "mobility_values",
+    "PHYSICAL_NAMES",
 ]

@@ -13,6 +13,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import jax
 import jax.numpy as jnp
 
 from helixjax.logs import Log, read_log
@@ -40,7 +41,7 @@ class FitConfig:
     loss: str = "huber"  # 'huber' | 'cauchy' | 'l2'
     robust_k: float = 3.0  # threshold in σ units
     outlier_sigma: float = 6.0
-    n_adam: int = 20
+    n_adam: int = 5  # Adam warm-up steps (each one Jacobian of the normal equations)
     adam_lr: float = 2e-3
     max_iter: int = 25
     refine_iter: int = 8
@@ -178,11 +179,11 @@ def prepare(logs, config: FitConfig = FitConfig()):
     return logs, par, base, data, spec, th0, Z0, knowns
 
 
-def _lm_loop(step, par, spec, k, kind, st, data, base, fw, n_iter, bar, tol=1e-10):
+def _lm_loop(st, normal, n_iter, bar, tol=1e-10):
     it = 0
     for it in range(1, n_iter + 1):
         prev = st.cost
-        st = step(par, spec, k, kind, st, data, base, fw)
+        st = F.lm_iterate(st, normal)
         if bar is not None:
             bar.update(1)
             bar.set_postfix(loss=f"{float(jnp.max(st.cost)):.6g}", lam=f"{float(jnp.max(st.lam)):.1e}")
@@ -194,37 +195,68 @@ def _lm_loop(step, par, spec, k, kind, st, data, base, fw, n_iter, bar, tol=1e-1
     return st, it
 
 
+def _fit_core(normal_fn, noise, th, Z, data, config: FitConfig, bar=None):
+    """Adam warm-up → LM → noise re-estimate and outlier flags → LM, on one log layout or a
+    batch of them (``normal_fn(θ, Z, data, frame_w) -> NormalEq`` decides which).
+    Returns (LMState, data with the re-estimated σ, frame weights, outliers, iterations)."""
+    fw = data.mask
+    normal = lambda t, z: normal_fn(t, z, data, fw)  # noqa: E731
+    if bar is not None:
+        bar.set_description("identify (compiling the Jacobian)")
+    ne = normal(th, Z)
+    if bar is not None:
+        bar.set_description("identify (Adam + LM)")
+    if config.n_adam > 0:
+        th, Z, ne = F.adam_warmup(th, Z, ne, normal, n_steps=int(config.n_adam), lr=float(config.adam_lr))
+    st, it1 = _lm_loop(F.lm_state(th, Z, ne, 1e-2), normal, config.max_iter, bar)
+    sig, Zn, fw, n_out = noise(st.ne.r, st.Z, data.mask, data.sigma, float(config.outlier_sigma),
+                               bool(config.estimate_noise))
+    data = data._replace(sigma=sig)
+    normal = lambda t, z: normal_fn(t, z, data, fw)  # noqa: E731
+    st, it2 = _lm_loop(F.lm_state(st.theta, Zn, normal(st.theta, Zn), 1e-3), normal, config.refine_iter, bar)
+    return st, data, fw, n_out, it1 + it2
+
+
 def fit_logs(logs, config: FitConfig = FitConfig()) -> FitResult:
     """Fit the model to ``logs`` (Log objects or folders). See the module docstring."""
     t_wall = time.perf_counter()
     logs, par, base, data, spec, th, Z, knowns = prepare(logs, config)
     k, kind = float(config.robust_k), config.loss
-    fw = data.mask
     bar = None
     if config.progress:
         from tqdm.auto import tqdm
-        bar = tqdm(total=config.max_iter + config.refine_iter, desc="identify (LM)", leave=False)
-    if config.n_adam > 0:
-        th, Z, _ = F.adam_jit(par, spec, k, kind, th, Z, data, base, fw, n_steps=int(config.n_adam), lr=float(config.adam_lr))
-    cost = F.cost_jit(par, spec, k, kind, th, Z, data, base, fw)
-    st = F.LMState(th, Z, jnp.asarray(1e-2), cost, jnp.asarray(False), jnp.asarray(jnp.inf))
-    st, it1 = _lm_loop(F.lm_step_jit, par, spec, k, kind, st, data, base, fw, config.max_iter, bar)
-    sig, Zn, fw, n_out = F.noise_jit(par, spec, st.theta, st.Z, data, base, float(config.outlier_sigma), bool(config.estimate_noise))
-    data = data._replace(sigma=sig)
-    cost = F.cost_jit(par, spec, k, kind, st.theta, Zn, data, base, fw)
-    st = st._replace(Z=Zn, cost=cost, lam=jnp.asarray(1e-3))
-    st, it2 = _lm_loop(F.lm_step_jit, par, spec, k, kind, st, data, base, fw, config.refine_iter, bar)
+        bar = tqdm(total=config.max_iter + config.refine_iter, desc="identify", leave=False)
+    normal_fn = lambda t, z, d, w: F.normal_jit(par, spec, t, z, d, base, w, k, kind)  # noqa: E731
+    st, data, fw, n_out, iters = _fit_core(normal_fn, F.noise_jit, th, Z, data, config, bar)
     if bar is not None:
         bar.close()
-    Hgg, Hgz, Hzz, _, _, W, r = F.normal_jit(par, spec, st.theta, st.Z, data, base, fw, k, kind)
-    res = _finish(par, base, spec, config, logs, knowns, st, data, fw, Hgg, Hgz, Hzz, W, r, int(n_out))
-    res.quality.update(iterations=it1 + it2, adam_steps=int(config.n_adam), wall_time_s=time.perf_counter() - t_wall)
-    res.model.fit.update(iterations=it1 + it2, wall_time_s=res.quality["wall_time_s"])
+    ne = st.ne
+    res = _finish(par, base, spec, config, logs, knowns, st, data, fw, ne.Hgg, ne.Hgz, ne.Hzz, ne.W, ne.r, int(n_out))
+    res.quality.update(iterations=iters, adam_steps=int(config.n_adam), wall_time_s=time.perf_counter() - t_wall)
+    res.model.fit.update(iterations=iters, wall_time_s=res.quality["wall_time_s"])
     return res
 
 
+_PHYS_CACHE = {}
+
+
+def _physical_and_jacobian(par, theta, base, knowns):
+    """(names, physical values (n,), G = ∂values/∂θ (n, n_θ)) in one compiled call (eager
+    jnp would compile every primitive separately: seconds in a fresh process)."""
+    names = []  # insertion order of physical_values (a returned dict would come back key-sorted)
+    jax.eval_shape(lambda t: names.extend(physical_values(par, t, base, knowns)) or 0.0, jnp.asarray(theta))
+    if par not in _PHYS_CACHE:
+        def f(t, base, kn):
+            vec = lambda u: jnp.stack(list(physical_values(par, u, base, kn).values()))  # noqa: E731
+            return vec(t), jax.jacfwd(vec)(t)
+
+        _PHYS_CACHE[par] = jax.jit(f)
+    v, G = _PHYS_CACHE[par](jnp.asarray(theta), base, tuple(jnp.asarray(float(k)) for k in knowns))
+    return names, np.asarray(v), np.asarray(G)
+
+
 def _finish(par, base, spec, config, logs, knowns, st, data, fw, Hgg, Hgz, Hzz, W, r, n_out):
-    S, _ = F.schur(Hgg, Hgz, Hzz)
+    S, _ = F.schur(np.asarray(Hgg), np.asarray(Hgz), np.asarray(Hzz), np)
     fw = np.asarray(fw)
     r, W = np.asarray(r), np.asarray(W)
     n_r = int(5 * fw.sum())
@@ -232,11 +264,8 @@ def _finish(par, base, spec, config, logs, knowns, st, data, fw, Hgg, Hgz, Hzz, 
     s2 = float(np.sum(W * r * r) / dof)
     cov, ident, ev = theta_covariance(np.asarray(S), s2)
     theta = np.asarray(st.theta)
-    import jax
-    phys_fn = lambda t: physical_values(par, t, base, knowns)  # noqa: E731
-    vals = {kk: float(v) for kk, v in phys_fn(jnp.asarray(theta)).items()}
-    names = list(vals)
-    G = np.asarray(jax.jacfwd(lambda t: jnp.stack(list(phys_fn(t).values())))(jnp.asarray(theta)))
+    names, v, G = _physical_and_jacobian(par, theta, base, knowns)
+    vals = dict(zip(names, (float(x) for x in v)))
     warnings = []
     f_op, B0 = operating_point(logs)
     if config.compensation:
@@ -282,32 +311,20 @@ def fit_windows_batch(datas, par, base, spec, th0, Z0, config: FitConfig = FitCo
 
     ``datas`` — a WindowData whose leaves carry a leading batch axis (B, ...).  Returns
     (θ (B, n_θ), standard errors of θ (B, n_θ), identified mask (n_θ,), S (B, n_θ, n_θ)).
-    Fixed iteration counts (no early stop); no compensation angles.
+    The iterations stop when every log has converged; no compensation angles.
     """
     k, kind = float(config.robust_k), config.loss
     B = datas.mask.shape[0]
     th = jnp.broadcast_to(th0, (B,) + th0.shape)
     Z = jnp.broadcast_to(Z0, (B,) + Z0.shape)
-    fw = datas.mask
-    if config.n_adam > 0:
-        th, Z, _ = F.adam_batch(par, spec, k, kind, th, Z, datas, base, fw, n_steps=int(config.n_adam), lr=float(config.adam_lr))
-    import jax
-    cost = jax.vmap(lambda t, z, d, w: F.total_loss(par, spec, t, z, d, base, w, k=k, kind=kind))(th, Z, datas, fw)
-    st = F.LMState(th, Z, jnp.full((B,), 1e-2), cost, jnp.zeros(B, bool), jnp.full((B,), jnp.inf))
-    for _ in range(config.max_iter):
-        st = F.lm_step_batch(par, spec, k, kind, st, datas, base, fw)
-    sig, Zn, fw, n_out = F.noise_batch(par, spec, st.theta, st.Z, datas, base, float(config.outlier_sigma), bool(config.estimate_noise))
-    datas = datas._replace(sigma=sig)
-    cost = jax.vmap(lambda t, z, d, w: F.total_loss(par, spec, t, z, d, base, w, k=k, kind=kind))(st.theta, Zn, datas, fw)
-    st = st._replace(Z=Zn, cost=cost, lam=jnp.full((B,), 1e-3))
-    for _ in range(config.refine_iter):
-        st = F.lm_step_batch(par, spec, k, kind, st, datas, base, fw)
-    Hgg, Hgz, Hzz, _, _, W, r = F.normal_batch(par, spec, st.theta, st.Z, datas, base, fw, k, kind)
-    out_std, Ss = [], []
+    normal_fn = lambda t, z, d, w: F.normal_batch(par, spec, t, z, d, base, w, k, kind)  # noqa: E731
+    st, datas, fw, _, _ = _fit_core(normal_fn, F.noise_batch, th, Z, datas, config)
+    out_std, Ss, ident = [], [], None
     for b in range(B):
-        S, _ = F.schur(Hgg[b], Hgz[b], Hzz[b])
+        ne = F.NormalEq(*(a[b] for a in st.ne))
+        S, _ = F.schur(ne.Hgg, ne.Hgz, ne.Hzz, np)
         n_r = int(5 * np.asarray(fw[b]).sum())
-        s2 = float(np.sum(np.asarray(W[b] * r[b] * r[b])) / max(n_r - par.n - 6 * spec.n_windows, 1))
+        s2 = float(np.sum(np.asarray(ne.W * ne.r * ne.r)) / max(n_r - par.n - 6 * spec.n_windows, 1))
         cov, ident, _ = theta_covariance(np.asarray(S), s2)
         out_std.append(np.sqrt(np.diag(cov)))
         Ss.append(np.asarray(S))

@@ -48,7 +48,7 @@ def register(subparsers) -> None:
     p.add_argument("--loss", choices=("huber", "cauchy", "l2"), default="huber")
     p.add_argument("--robust-k", type=float, default=3.0, help="robust-loss threshold in σ units")
     p.add_argument("--max-iter", type=int, default=25, help="Levenberg–Marquardt iterations (first pass)")
-    p.add_argument("--adam-steps", type=int, default=20, help="Adam warm-up steps")
+    p.add_argument("--adam-steps", type=int, default=5, help="optax Adam warm-up steps before Levenberg–Marquardt (default 5)")
     p.add_argument("--sigma-pos-m", type=float, default=None, help="tracking noise σ_p (m), default meta or 50e-6")
     p.add_argument("--sigma-angle-rad", type=float, default=None, help="tracking noise σ_θ (rad), default meta or 1°")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")

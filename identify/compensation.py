@@ -27,6 +27,7 @@ import numpy as np
 import jax
 import jax.numpy as jnp
 
+from helixjax.compile_options import jit_fast_compile
 from helixjax.fields import RotatingField
 from helixjax.plant import PlantState
 from helixjax.presets import hold_inclination_rad
@@ -40,8 +41,9 @@ __all__ = ["compensation_angles", "steady_state_angles"]
 
 
 def steady_state_angles(mobility_ref, mu_ref, mu, moment, weight, freq_Hz, B0_T, axis_incl_rad,
-                        *, dt_max_s=2e-3, settle_s=3.0, average_turns=None):
-    """(δθi, δθd) in rad of the steady state (jnp; differentiable in the mobility)."""
+                        *, dt_max_s=2e-3, settle_s=3.0, average_turns=None, integrator="qrk4"):
+    """(δθi, δθd) in rad of the steady state (jnp; differentiable in the mobility and in
+    ``axis_incl_rad``; ``freq_Hz`` is static — it sets the number of frames)."""
     f = float(freq_Hz)
     turns = average_turns or max(2, int(round(2.0 * f)))
     period = 1.0 / (20.0 * f)  # 20 frames per turn
@@ -53,10 +55,11 @@ def steady_state_angles(mobility_ref, mu_ref, mu, moment, weight, freq_Hz, B0_T,
     params = make_swimmer(mobility_ref, (0.0, 1.0, 0.0), reference_viscosity_Pa_s=mu_ref, validate=False)
     params = params._replace(viscosity_Pa_s=jnp.asarray(mu), moment_body_A_m2=jnp.stack([0.0 * moment, moment, 0.0 * moment]),
                              net_weight_N=jnp.asarray(weight), disturbance_force_N=z3, disturbance_torque_N_m=z3)
-    n = np.array([math.cos(float(axis_incl_rad)), 0.0, math.sin(float(axis_incl_rad))])
-    prog = RotatingField(np.float64(f), np.float64(B0_T), n, np.float64(0.0), np.float64(0.0))
-    cfg = RolloutConfig(dt_s=dt, substeps=sub, n_frames=n_settle + n_avg)
-    state0 = PlantState(jnp.zeros(3), quat_from_angles(0.0, float(axis_incl_rad), 0.0))
+    incl = jnp.asarray(axis_incl_rad, dtype=float)
+    n = jnp.stack([jnp.cos(incl), 0.0 * incl, jnp.sin(incl)])
+    prog = RotatingField(np.float64(f), jnp.asarray(B0_T, dtype=float), n, np.float64(0.0), np.float64(0.0))
+    cfg = RolloutConfig(dt_s=dt, substeps=sub, n_frames=n_settle + n_avg, integrator=integrator)
+    state0 = PlantState(jnp.zeros(3), quat_from_angles(0.0, incl, 0.0))
     tr = rollout(params, state0, cfg, command=prog)
     v = (tr.position_m[-1] - tr.position_m[n_settle]) / (n_avg * period)
     q = tr.quat[n_settle:-1].T  # (4, n_avg)
@@ -69,27 +72,26 @@ def steady_state_angles(mobility_ref, mu_ref, mu, moment, weight, freq_Hz, B0_T,
 
 
 def compensation_angles(par, theta, base, knowns, freq_Hz, B0_T, *, dt_max_s=2e-3, settle_s=3.0):
-    """(δθi, δθd, θ_h, note) of the model θ at ``freq_Hz``; jnp values of θ for jacfwd."""
-    mu, m, W = knowns
-    M = mobility_from_theta(par, theta, base)
-    fv, fm, fw = known_factors(par, theta)
-    note = ""
-    params = make_swimmer(np.asarray(M), (0.0, float(m * fm), 0.0), reference_viscosity_Pa_s=float(base.reference_viscosity_Pa_s),
-                          viscosity_Pa_s=float(mu * fv), net_weight_N=float(W * fw), validate=False)
-    try:
-        th = float(hold_inclination_rad(params, float(freq_Hz)))
-    except ValueError:
-        th, note = 0.0, (f"no inclination holds altitude at {float(freq_Hz):.3g} Hz: compensation angles "
-                         "evaluated with the field axis horizontal")
+    """(δθi, δθd, G = ∂(δθi, δθd)/∂θ (2, n_θ), θ_h, note) of the model θ at ``freq_Hz``.
 
+    G by central differences (h = 1e-5 in θ) of the steady state: all 2 n_θ + 1
+    evaluations in one vmapped rollout, the field axis at the hold inclination θ_h of the
+    model θ, in one compiled program cached per (parametrisation, frequency) — a forward-mode
+    jacfwd of this long rollout compiles for minutes on CPU, and the steady state is smooth
+    in θ (h = 1e-5 gives ~1e-9)."""
+    mu, m, W = knowns
     h = 1e-5
     n = theta.shape[0]
+    theta = jnp.asarray(theta)
     pts = jnp.concatenate([theta[None], theta[None] + h * jnp.eye(n), theta[None] - h * jnp.eye(n)])
-    # G = ∂δ/∂θ by central differences of the jit-compiled steady state, all 2 n_θ + 1
-    # evaluations in one vmapped rollout (a forward-mode jacfwd of this long rollout
-    # compiles for minutes on CPU; the steady state is smooth in θ, h = 1e-5 gives ~1e-9)
-    fn = _steady_fn(par, float(freq_Hz), float(B0_T), float(th), float(dt_max_s), float(settle_s))
-    out = np.asarray(fn(pts, base, jnp.asarray(mu), jnp.asarray(m), jnp.asarray(W)))
+    fn = _steady_fn(par, float(freq_Hz), float(dt_max_s), float(settle_s))
+    out, th = fn(pts, base, jnp.asarray(float(B0_T)), jnp.asarray(float(mu)), jnp.asarray(float(m)), jnp.asarray(float(W)))
+    out = np.asarray(out)
+    th = float(th)
+    note = ""
+    if not np.isfinite(th):
+        th, note = 0.0, (f"no inclination holds altitude at {float(freq_Hz):.3g} Hz: compensation angles "
+                         "evaluated with the field axis horizontal")
     G = (out[1:n + 1] - out[n + 1:]).T / (2 * h)
     return out[0], G, th, note
 
@@ -97,16 +99,31 @@ def compensation_angles(par, theta, base, knowns, freq_Hz, B0_T, *, dt_max_s=2e-
 _CACHE = {}
 
 
-def _steady_fn(par, freq_Hz, B0_T, th, dt_max_s, settle_s):
-    """jit(vmap(steady state over θ)), cached per (parametrisation, operating point)."""
-    key = (par, freq_Hz, B0_T, th, dt_max_s, settle_s)
+def _steady_fn(par, freq_Hz, dt_max_s, settle_s):
+    """jit(θ points → steady-state angles at each point's hold inclination, θ_h of point 0)."""
+    key = (par, freq_Hz, dt_max_s, settle_s)
     if key not in _CACHE:
-        def one(t, base, mu, m, W):
-            Mt = mobility_from_theta(par, t, base)
+        def hold(t, base, mu, m, W):
             a, b, c = known_factors(par, t)
-            di, dd = steady_state_angles(Mt, base.reference_viscosity_Pa_s, mu * a, m * b, W * c, freq_Hz, B0_T, th,
-                                         dt_max_s=dt_max_s, settle_s=settle_s)
+            p = make_swimmer(mobility_from_theta(par, t, base), jnp.stack([0.0 * m, m * b, 0.0 * m]),
+                             reference_viscosity_Pa_s=base.reference_viscosity_Pa_s, viscosity_Pa_s=mu * a,
+                             net_weight_N=W * c, validate=False)
+            return hold_inclination_rad(p, freq_Hz)  # NaN where none holds → horizontal axis
+
+        def one(t, th_axis, base, B0, mu, m, W):
+            a, b, c = known_factors(par, t)
+            di, dd = steady_state_angles(mobility_from_theta(par, t, base), base.reference_viscosity_Pa_s, mu * a, m * b,
+                                         W * c, freq_Hz, B0, th_axis, dt_max_s=dt_max_s, settle_s=settle_s)
             return jnp.stack([di, dd])
 
-        _CACHE[key] = jax.jit(jax.vmap(one, in_axes=(0, None, None, None, None)))
+        def many(pts, base, B0, mu, m, W):
+            # the field axis is held at the hold inclination of the central model (point 0) for
+            # every point: δθi, δθd are the angles at that operating point, and G does not load
+            # on parameters that only move the roll-averaged hold angle (c22)
+            th = hold(pts[0], base, mu, m, W)
+            th_axis = jnp.where(jnp.isfinite(th), th, 0.0)
+            out = jax.vmap(one, in_axes=(0, None, None, None, None, None, None))(pts, th_axis, base, B0, mu, m, W)
+            return out, th
+
+        _CACHE[key] = jit_fast_compile(many)
     return _CACHE[key]

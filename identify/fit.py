@@ -3,38 +3,63 @@
 Unknowns: θ (global, :mod:`.parametrization`) and Z (6 per window, :mod:`.windows`).
 Both stages minimise the robust loss L(θ, Z) = Σ ρ(r) (+ roll prior) of :mod:`.loss`.
 
-* Adam (optax) for ``n_adam`` steps on (θ, Z) — a cheap warm-up from a rough guess; the
-  best point seen is kept.
-* Levenberg–Marquardt on the stacked residual vector r with IRLS weights W = ρ′(r)/r:
-  the Jacobian comes from one forward-mode pass (``jax.jvp`` vmapped over n_θ + 6
-  tangents: the windows are independent, so a tangent that moves Z_c of every window at
-  once gives each window's own ∂r/∂Z_c), the normal equations
+One compiled program does the heavy work: :func:`normal_equations` — the residuals r, the
+loss L, its gradient g = Jᵀ W r and the Gauss–Newton matrix H = Jᵀ W J at (θ, Z), from
+one forward-mode pass (``jax.jvp`` vmapped over n_θ + 6 tangents: the windows are
+independent, so a tangent that moves Z_c of every window at once gives each window's own
+∂r/∂Z_c).  W = ρ′(r)/r are the IRLS weights, so g is the exact gradient of L.
+
+* Adam (optax) for ``n_adam`` steps on (θ, Z) with that gradient — a first-order warm-up;
+  the best point seen is kept.
+* Levenberg–Marquardt on the stacked residual vector r: the damped normal equations
 
       [H_θθ + λ diag H_θθ     H_θZ         ] [Δθ]     [g_θ]
-      [H_Zθ           H_ZZ + λ diag H_ZZ   ] [ΔZ] = − [g_Z],   H = JᵀWJ, g = JᵀW r
+      [H_Zθ           H_ZZ + λ diag H_ZZ   ] [ΔZ] = − [g_Z]
 
-  are solved by the Schur complement over the 6×6 per-window blocks, and a step is
-  accepted when L decreases (λ ← λ/3), else rejected (λ ← 4λ).
+  are solved by the Schur complement over the 6×6 per-window blocks; the normal equations
+  at the trial point give its loss, and the step is accepted when L decreases (λ ← λ/3,
+  the trial's normal equations are kept for the next step), else rejected (λ ← 4λ).  One
+  Jacobian per iteration, and no other compiled rollout: the compile of this one program
+  is most of a cold fit (docs/identify.md).
 * After the first convergence the tracking noise σ_p, σ_θ is re-estimated from the
   residuals (1.4826 × median absolute residual, when ``estimate_noise``), frames with any
   |r| > ``outlier_sigma`` are flagged as outliers (weight 0) and LM runs again.
 
-All steps are pure functions of arrays, jit-compiled once per window layout; the
-coverage study vmaps them over a batch of logs of equal layout.
+Every function is pure on arrays; the ``*_jit`` entry points are compiled once per window
+layout, the ``*_batch`` ones vmap over a leading batch axis of logs of equal layout (the
+coverage study).  The Schur solve, the accept/reject logic and the bookkeeping run in
+numpy on the host (:func:`lm_solve` is array-namespace generic: jnp under jit/vmap, numpy
+in the fit) — small 6×6 blocks, nothing to compile.
 """
 
 from __future__ import annotations
 
-import functools
 from typing import NamedTuple
 
+import numpy as np
 import jax
 import jax.numpy as jnp
 import optax
 
+from helixjax.compile_options import jit_fast_compile
+
 from .loss import N_NUISANCE, ROLL_PRIOR_RAD, residuals, robust_rho, robust_weight, total_loss
 
-__all__ = ["LMState", "lm_step", "normal_equations", "adam_run", "noise_and_outliers"]
+__all__ = ["NormalEq", "LMState", "normal_equations", "schur", "lm_solve", "lm_solve_host", "lm_accept", "lm_iterate",
+           "adam_warmup", "noise_and_outliers", "normal_jit", "normal_batch", "cost_jit", "lm_state", "to_host"]
+
+
+class NormalEq(NamedTuple):
+    """Gauss–Newton quantities at one point (θ, Z) (leading batch axis in the batched fit)."""
+
+    Hgg: jnp.ndarray  # (n_θ, n_θ)
+    Hgz: jnp.ndarray  # (n_θ, 6, N)
+    Hzz: jnp.ndarray  # (6, 6, N)
+    gg: jnp.ndarray  # (n_θ,)   ∂L/∂θ
+    gz: jnp.ndarray  # (6, N)   ∂L/∂Z
+    W: jnp.ndarray  # (5, J, N) IRLS weights × frame weights
+    r: jnp.ndarray  # (5, J, N) scaled residuals (masked)
+    cost: jnp.ndarray  # ()      L(θ, Z)
 
 
 class LMState(NamedTuple):
@@ -44,6 +69,7 @@ class LMState(NamedTuple):
     cost: jnp.ndarray
     accepted: jnp.ndarray
     step: jnp.ndarray  # |Δθ|∞ of the last accepted step
+    ne: NormalEq  # normal equations at (theta, Z)
 
 
 def jacobian(par, spec, theta, Z, data, base):
@@ -57,8 +83,8 @@ def jacobian(par, spec, theta, Z, data, base):
     return r, rr, dr[:ng], dr[ng:]
 
 
-def normal_equations(par, spec, theta, Z, data, base, frame_w, k, kind):
-    """H_θθ, H_θZ (n_θ, 6, N), H_ZZ (6, 6, N), g_θ, g_Z (6, N), weights and residuals."""
+def normal_equations(par, spec, theta, Z, data, base, frame_w, k, kind) -> NormalEq:
+    """H = JᵀWJ in blocks, g = JᵀWr and L at (θ, Z) from one forward-mode pass."""
     r, rr, Jg, Jz = jacobian(par, spec, theta, Z, data, base)
     W = robust_weight(r, k, kind) * frame_w[None]
     JgW = Jg * W[None]
@@ -69,95 +95,126 @@ def normal_equations(par, spec, theta, Z, data, base, frame_w, k, kind):
     Hzz = Hzz.at[5, 5].add(1.0 / ROLL_PRIOR_RAD**2)
     gg = jnp.einsum("arjn,rjn->a", JgW, r)
     gz = jnp.einsum("arjn,rjn->an", JzW, r).at[5].add(rr / ROLL_PRIOR_RAD)
-    return Hgg, Hgz, Hzz, gg, gz, W, r
+    cost = jnp.sum(robust_rho(r, k, kind) * frame_w[None]) + 0.5 * jnp.sum(rr * rr)
+    return NormalEq(Hgg, Hgz, Hzz, gg, gz, W, r, cost)
 
 
-def schur(Hgg, Hgz, Hzz):
+def schur(Hgg, Hgz, Hzz, xp=jnp):
     """Marginal information of θ: S = H_θθ − Σ_n H_θZ H_ZZ⁻¹ H_Zθ, and H_ZZ⁻¹ (6, 6, N)."""
-    Hzz_inv = jnp.moveaxis(jnp.linalg.inv(jnp.moveaxis(Hzz, -1, 0)), 0, -1)
-    S = Hgg - jnp.einsum("acn,cdn,bdn->ab", Hgz, Hzz_inv, Hgz)
+    Hzz_inv = xp.moveaxis(xp.linalg.inv(xp.moveaxis(Hzz, -1, 0)), 0, -1)
+    S = Hgg - xp.einsum("acn,cdn,bdn->ab", Hgz, Hzz_inv, Hgz)
     return S, Hzz_inv
 
 
-def lm_solve(Hgg, Hgz, Hzz, gg, gz, lam):
-    """Damped Gauss–Newton step (Δθ, ΔZ) by the Schur complement (pure; jit/vmap-able)."""
-    dg = jnp.diag(Hgg)
-    dg = dg + 1e-9 * jnp.maximum(jnp.max(dg), 1e-300)
-    dz = jnp.diagonal(Hzz, axis1=0, axis2=1).T  # (6, N)
-    Hgg_d = Hgg + lam * jnp.diag(dg)
-    Hzz_d = Hzz + lam * jnp.eye(N_NUISANCE)[:, :, None] * dz[:, None, :]
-    S, Hzz_inv = schur(Hgg_d, Hgz, Hzz_d)
-    rhs = -gg + jnp.einsum("acn,cdn,dn->a", Hgz, Hzz_inv, gz)
-    dth = jnp.linalg.solve(S, rhs)
-    dZ = jnp.einsum("cdn,dn->cn", Hzz_inv, -gz - jnp.einsum("acn,a->cn", Hgz, dth))
+def lm_solve(ne: NormalEq, lam, xp=jnp):
+    """Damped Gauss–Newton step (Δθ, ΔZ) by the Schur complement (pure; jit/vmap-able with
+    ``xp = jax.numpy``; the fit runs it in numpy on the host: 6×6 blocks, nothing to compile)."""
+    Hgg, Hgz, Hzz, gg, gz = ne.Hgg, ne.Hgz, ne.Hzz, ne.gg, ne.gz
+    dg = xp.diag(Hgg)
+    dg = dg + 1e-9 * xp.maximum(xp.max(dg), 1e-300)
+    dz = xp.diagonal(Hzz, axis1=0, axis2=1).T  # (6, N)
+    Hgg_d = Hgg + lam * xp.diag(dg)
+    Hzz_d = Hzz + lam * xp.eye(N_NUISANCE)[:, :, None] * dz[:, None, :]
+    S, Hzz_inv = schur(Hgg_d, Hgz, Hzz_d, xp)
+    rhs = -gg + xp.einsum("acn,cdn,dn->a", Hgz, Hzz_inv, gz)
+    dth = xp.linalg.solve(S, rhs)
+    dZ = xp.einsum("cdn,dn->cn", Hzz_inv, -gz - xp.einsum("acn,a->cn", Hgz, dth))
     return dth, dZ
 
 
-def lm_step(par, spec, k, kind, state: LMState, data, base, frame_w) -> LMState:
-    """One Levenberg–Marquardt / IRLS iteration (pure; jit/vmap-able)."""
-    theta, Z, lam = state.theta, state.Z, state.lam
-    Hgg, Hgz, Hzz, gg, gz, _, _ = normal_equations(par, spec, theta, Z, data, base, frame_w, k, kind)
-    dth, dZ = lm_solve(Hgg, Hgz, Hzz, gg, gz, lam)
-    new_cost = total_loss(par, spec, theta + dth, Z + dZ, data, base, frame_w, k=k, kind=kind)
-    return lm_accept(state, dth, dZ, new_cost)
+def lm_solve_host(ne: NormalEq, lam):
+    """:func:`lm_solve` in numpy, for one log or a leading batch axis of logs."""
+    ne = to_host(ne)
+    lam = np.asarray(lam)
+    if lam.ndim == 0:
+        return lm_solve(ne, lam, np)
+    steps = [lm_solve(NormalEq(*(a[b] for a in ne)), lam[b], np) for b in range(lam.shape[0])]
+    return np.stack([s[0] for s in steps]), np.stack([s[1] for s in steps])
 
 
-def lm_accept(state, dth, dZ, new_cost):
-    ok = jnp.isfinite(new_cost) & (new_cost < state.cost)
-    return LMState(jnp.where(ok, state.theta + dth, state.theta), jnp.where(ok, state.Z + dZ, state.Z),
-                   jnp.where(ok, jnp.maximum(state.lam / 3.0, 1e-10), jnp.minimum(state.lam * 4.0, 1e12)),
-                   jnp.where(ok, new_cost, state.cost), ok,
-                   jnp.where(ok, jnp.max(jnp.abs(dth)), state.step))
+def to_host(tree):
+    return jax.tree_util.tree_map(np.asarray, tree)
 
 
-def lm_step_split(par, spec, k, kind, state, data, base, frame_w, *, normal, solve, cost):
-    """lm_step from separately compiled pieces (the Jacobian is compiled once and reused)."""
-    Hgg, Hgz, Hzz, gg, gz, _, _ = normal(par, spec, state.theta, state.Z, data, base, frame_w, k, kind)
-    dth, dZ = solve(Hgg, Hgz, Hzz, gg, gz, state.lam)
-    new_cost = cost(par, spec, k, kind, state.theta + dth, state.Z + dZ, data, base, frame_w)
-    return accept_jit(state, dth, dZ, new_cost)
+def _select(ok, a, b, xp=jnp):
+    """where(ok, a, b) with ``ok`` () or (B,) broadcast over the trailing axes of a, b."""
+    return xp.where(xp.reshape(ok, xp.shape(ok) + (1,) * (xp.ndim(a) - xp.ndim(ok))), a, b)
 
 
-def adam_run(par, spec, k, kind, theta, Z, data, base, frame_w, *, n_steps, lr):
-    """``n_steps`` of Adam on (θ, Z) (a lax.scan); returns the best (θ, Z, loss) seen."""
-    opt = optax.adam(lr)
-    loss = lambda x: total_loss(par, spec, x[0], x[1], data, base, frame_w, k=k, kind=kind)  # noqa: E731
-    vg = jax.value_and_grad(loss)
-    x0 = (theta, Z)
-    l0 = loss(x0)
-
-    def body(carry, _):
-        x, s, best, lbest = carry
-        val, g = vg(x)
-        better = val < lbest
-        best = jax.tree_util.tree_map(lambda a, b: jnp.where(better, a, b), x, best)
-        lbest = jnp.where(better, val, lbest)
-        upd, s = opt.update(g, s, x)
-        return (optax.apply_updates(x, upd), s, best, lbest), val
-
-    (x, _, best, lbest), _ = jax.lax.scan(body, (x0, opt.init(x0), x0, l0), None, length=n_steps)
-    lx = loss(x)
-    use_last = lx < lbest
-    best = jax.tree_util.tree_map(lambda a, b: jnp.where(use_last, a, b), x, best)
-    return best[0], best[1], jnp.minimum(lx, lbest)
+def lm_state(theta, Z, ne: NormalEq, lam=1e-2) -> LMState:
+    """Initial LM state at (θ, Z) with its normal equations (host arrays)."""
+    ne = to_host(ne)
+    shape = np.shape(ne.cost)
+    return LMState(np.asarray(theta), np.asarray(Z), np.full(shape, lam), ne.cost, np.zeros(shape, bool),
+                   np.full(shape, np.inf), ne)
 
 
-def noise_and_outliers(par, spec, theta, Z, data, base, outlier_sigma, estimate_noise):
-    """New σ (2,), Z rescaled to it, frame weights (J, N) with outliers set to 0, n outliers."""
-    r, _ = residuals(par, spec, theta, Z, data, base)
-    m = data.mask
+def lm_accept(state: LMState, dth, dZ, ne_trial: NormalEq, xp=np) -> LMState:
+    """Accept the trial (θ + Δθ, Z + ΔZ) when its loss is finite and lower (λ/3), else reject (4λ)."""
+    ok = xp.isfinite(ne_trial.cost) & (ne_trial.cost < state.cost)
+    sel = lambda a, b: _select(ok, a, b, xp)  # noqa: E731
+    return LMState(sel(state.theta + dth, state.theta), sel(state.Z + dZ, state.Z),
+                   xp.where(ok, xp.maximum(state.lam / 3.0, 1e-10), xp.minimum(state.lam * 4.0, 1e12)),
+                   xp.where(ok, ne_trial.cost, state.cost), ok,
+                   xp.where(ok, xp.max(xp.abs(dth), axis=-1), state.step),
+                   NormalEq(*(sel(a, b) for a, b in zip(ne_trial, state.ne))))
+
+
+def lm_iterate(state: LMState, normal) -> LMState:
+    """One Levenberg–Marquardt / IRLS iteration; ``normal(θ, Z) -> NormalEq`` is the
+    compiled program (the problem bound), everything else runs on the host."""
+    dth, dZ = lm_solve_host(state.ne, state.lam)
+    return lm_accept(state, dth, dZ, to_host(normal(state.theta + dth, state.Z + dZ)))
+
+
+_ADAM_STEP = {}
+
+
+def _adam_step(lr):
+    if lr not in _ADAM_STEP:
+        opt = optax.adam(lr)
+
+        def step(x, s, g):
+            upd, s = opt.update(g, s, x)
+            return optax.apply_updates(x, upd), s
+
+        _ADAM_STEP[lr] = (opt, jax.jit(step))
+    return _ADAM_STEP[lr]
+
+
+def adam_warmup(theta, Z, ne: NormalEq, normal, *, n_steps, lr):
+    """``n_steps`` of optax Adam on (θ, Z) with the exact gradient (g_θ, g_Z) of the normal
+    equations; returns the best (θ, Z, NormalEq) seen (per log in the batched fit)."""
+    opt, step = _adam_step(float(lr))
+    x = (jnp.asarray(theta), jnp.asarray(Z))
+    s = opt.init(x)
+    best = (np.asarray(theta), np.asarray(Z), to_host(ne))
+    for _ in range(int(n_steps)):
+        x, s = step(x, s, (ne.gg, ne.gz))
+        ne = to_host(normal(*x))
+        better = np.isfinite(ne.cost) & (ne.cost < best[2].cost)
+        best = (_select(better, np.asarray(x[0]), best[0], np), _select(better, np.asarray(x[1]), best[1], np),
+                NormalEq(*(_select(better, a, b, np) for a, b in zip(ne, best[2]))))
+    return best
+
+
+def noise_and_outliers(r, Z, mask, sigma, outlier_sigma, estimate_noise):
+    """New σ (2,), Z rescaled to it, frame weights (J, N) with outliers set to 0, n outliers.
+
+    ``r`` — the scaled residuals (5, J, N) of the normal equations at the current point."""
+    m = mask
     n = jnp.maximum(jnp.sum(m), 1.0)
 
-    def mad(x, cnt):  # median |x| over valid entries (masked entries set to +inf in half the sorts)
+    def mad(x, cnt):  # median |x| over valid entries (masked entries set to +inf)
         a = jnp.where(m[None] > 0, jnp.abs(x), jnp.inf).ravel()
         s = jnp.sort(a)
         return s[jnp.clip(jnp.floor(0.5 * cnt).astype(jnp.int32), 0, a.size - 1)]
 
-    sp = 1.4826 * mad(r[:3], 3 * n) * data.sigma[0]
-    sa = 1.4826 * mad(r[3:], 2 * n) * data.sigma[1]
-    sig = jnp.where(estimate_noise, jnp.stack([sp, sa]), data.sigma)
-    sig = jnp.where(jnp.isfinite(sig) & (sig > 0), sig, data.sigma)
-    scale = data.sigma / sig
+    sp = 1.4826 * mad(r[:3], 3 * n) * sigma[0]
+    sa = 1.4826 * mad(r[3:], 2 * n) * sigma[1]
+    sig = jnp.where(estimate_noise, jnp.stack([sp, sa]), sigma)
+    sig = jnp.where(jnp.isfinite(sig) & (sig > 0), sig, sigma)
+    scale = sigma / sig
     rs = jnp.concatenate([r[:3] * scale[0], r[3:] * scale[1]])
     out = (jnp.max(jnp.abs(rs), axis=0) > outlier_sigma) & (m > 0)
     Zn = jnp.concatenate([Z[0:3] * scale[0], Z[3:5] * scale[1], Z[5:6]])
@@ -165,38 +222,11 @@ def noise_and_outliers(par, spec, theta, Z, data, base, outlier_sigma, estimate_
 
 
 # jit-compiled entry points (static: parametrisation, window layout, loss settings)
-solve_jit = jax.jit(lm_solve)
-solve_batch = jax.jit(jax.vmap(lm_solve))
-accept_jit = jax.jit(lm_accept)
-
-
-@functools.partial(jax.jit, static_argnums=(0, 1, 2, 3), static_argnames=("n_steps", "lr"))
-def adam_jit(par, spec, k, kind, theta, Z, data, base, frame_w, *, n_steps, lr):
-    return adam_run(par, spec, k, kind, theta, Z, data, base, frame_w, n_steps=n_steps, lr=lr)
-
-
-@functools.partial(jax.jit, static_argnums=(0, 1, 2, 3), static_argnames=("n_steps", "lr"))
-def adam_batch(par, spec, k, kind, theta, Z, data, base, frame_w, *, n_steps, lr):
-    f = lambda th, z, d, fw: adam_run(par, spec, k, kind, th, z, d, base, fw, n_steps=n_steps, lr=lr)  # noqa: E731
-    return jax.vmap(f)(theta, Z, data, frame_w)
-
-
+normal_jit = jit_fast_compile(normal_equations, static_argnums=(0, 1, 7, 8))
+normal_batch = jit_fast_compile(jax.vmap(normal_equations, in_axes=(None, None, 0, 0, 0, None, 0, None, None)),
+                                static_argnums=(0, 1, 7, 8))
+noise_jit = jax.jit(noise_and_outliers, static_argnums=(4, 5))
+noise_batch = jax.jit(jax.vmap(noise_and_outliers, in_axes=(0, 0, 0, 0, None, None)), static_argnums=(4, 5))
+# the loss alone (not used by the fit, which takes L from the normal equations): for tests
 cost_jit = jax.jit(lambda par, spec, k, kind, th, Z, data, base, fw: total_loss(par, spec, th, Z, data, base, fw, k=k, kind=kind),
                    static_argnums=(0, 1, 2, 3))
-noise_jit = jax.jit(noise_and_outliers, static_argnums=(0, 1, 6, 7))
-noise_batch = jax.jit(jax.vmap(noise_and_outliers, in_axes=(None, None, 0, 0, 0, None, None, None)),
-                      static_argnums=(0, 1, 6, 7))
-normal_jit = jax.jit(normal_equations, static_argnums=(0, 1, 7, 8))
-normal_batch = jax.jit(jax.vmap(normal_equations, in_axes=(None, None, 0, 0, 0, None, 0, None, None)),
-                       static_argnums=(0, 1, 7, 8))
-cost_batch = jax.jit(jax.vmap(lambda par, spec, k, kind, th, Z, data, base, fw: total_loss(par, spec, th, Z, data, base, fw, k=k, kind=kind),
-                              in_axes=(None, None, None, None, 0, 0, 0, None, 0)), static_argnums=(0, 1, 2, 3))
-
-
-def lm_step_jit(par, spec, k, kind, state, data, base, frame_w):
-    return lm_step_split(par, spec, k, kind, state, data, base, frame_w, normal=normal_jit, solve=solve_jit, cost=cost_jit)
-
-
-def lm_step_batch(par, spec, k, kind, state, data, base, frame_w):
-    return lm_step_split(par, spec, k, kind, state, data, base, frame_w, normal=normal_batch, solve=solve_batch,
-                         cost=cost_batch)

@@ -5,7 +5,7 @@ For window n and valid frame j (mask 1) the scaled residuals are
     r_p = (p_model(τ_j) − p_obs,j) / σ_p                     (3 components)
     r_d = wrap(θd_model(τ_j) − θd_obs,j) / σ_θ,  r_i = (θi_model − θi_obs) / σ_θ
 
-with the model integrated by the core's rollout (RKMK4, float64) from the window's initial
+with the model integrated by the core's rollout (quaternion RK4, float64) from the window's initial
 pose (nuisance Z_n), all windows at once along the rollout's trailing batch axis.  A weak
 prior residual (φ_n − φ_ref,n)/π on each roll keeps its normal equations regular.
 
@@ -33,7 +33,7 @@ from .windows import WindowData, WindowSpec
 
 __all__ = ["predict", "residuals", "robust_rho", "robust_weight", "total_loss", "N_NUISANCE", "ROLL_PRIOR_RAD"]
 
-_INTEGRATOR = "rkmk4"
+_INTEGRATOR = "qrk4"  # quaternion RK4 + projection: 4th order, fewer ops than RKMK4 (compile, run)
 N_NUISANCE = 6  # δp (3, σ_p units), δθd, δθi (σ_θ units), roll (rad)
 ROLL_PRIOR_RAD = jnp.pi
 

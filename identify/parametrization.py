@@ -41,7 +41,7 @@ import numpy as np
 import jax.numpy as jnp
 
 __all__ = ["Parametrization", "BaseModel", "make_parametrization", "mobility_from_theta",
-           "physical_values", "FREEABLE", "PHYSICAL_NAMES"]
+           "physical_values", "perturbed_mobility", "mobility_values", "FREEABLE", "PHYSICAL_NAMES"]
 
 FREEABLE = ("viscosity", "moment", "weight")
 _PERM = np.array([0, 2, 1])  # body (x, y, z) → (x, z, y) ordering of the Cholesky factor
@@ -159,3 +159,30 @@ def physical_values(par: Parametrization, theta, base: BaseModel, knowns):
         if f in par.free:
             out[key] = k0 * fa
     return out
+
+
+def perturbed_mobility(mobility_ref, reference_viscosity_Pa_s, *, C_scale=1.0, c13_scale=1.0, D_scale=1.0,
+                       A11_scale=1.0, Aperp_scale=1.0) -> np.ndarray:
+    """A "true" 6×6 mobility that is not the initial model (for recovery studies).
+
+    Built in θ coordinates around ``mobility_ref``: C → C_scale·C (a, c, d shifted by
+    ½ log C_scale) with the Cholesky coupling b (∝ c13) a further ×``c13_scale``, D →
+    D_scale·D, A11 → A11_scale·A11, A22 = A33 → Aperp_scale·A22 — every identified
+    coordinate moves, the structure (SPD C, D's helix pattern) is kept."""
+    par = make_parametrization()
+    base = base_model(np.asarray(mobility_ref), reference_viscosity_Pa_s)
+    th = theta_init(par, base)
+    for n in ("c_a", "c_c", "c_d"):
+        th[par.index(n)] += 0.5 * np.log(C_scale)
+    th[par.index("c_b")] *= c13_scale
+    th[par.index("D_log")] = np.log(D_scale)
+    th[par.index("A11_log")] = np.log(A11_scale)
+    th[par.index("Aperp_log")] = np.log(Aperp_scale)
+    return np.asarray(mobility_from_theta(par, jnp.asarray(th), base))
+
+
+def mobility_values(M) -> dict:
+    """The identified physical values (paper structure) read off a 6×6 mobility M."""
+    M = np.asarray(M)
+    return {"C11": M[3, 3], "C13": M[3, 5], "C22": M[4, 4], "C33": M[5, 5], "D11": M[0, 3], "A11": M[0, 0],
+            "A22_A33": 0.5 * (M[1, 1] + M[2, 2])}

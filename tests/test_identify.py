@@ -15,10 +15,10 @@ import jax.numpy as jnp
 from helixjax.cli import main
 from helixjax.logs import read_log, write_log
 from helixjax.presets import preset
-from helixjax.identify import FitConfig, design_excitation, fit_logs, simulate_log
+from helixjax.identify import FitConfig, design_excitation, fit_logs, fit_windows_batch, simulate_log
 from helixjax.identify import fit as F
 from helixjax.identify.api import prepare
-from helixjax.identify.parametrization import base_model, make_parametrization, mobility_from_theta, theta_init
+from helixjax.identify.parametrization import mobility_values, perturbed_mobility
 
 EXCITED = ("C11", "C13", "C33", "D11", "A11", "A22_A33")
 
@@ -26,22 +26,13 @@ EXCITED = ("C11", "C13", "C33", "D11", "A11", "A22_A33")
 def _truth():
     """shm preset with C ×1.2 (c13 ×1.8), propulsion D ×0.9, A11 ×1.1, A22 = A33 ×0.95."""
     p, info = preset("shm")
-    par = make_parametrization()
-    base = base_model(np.asarray(p.mobility_ref), info.reference_viscosity_Pa_s)
-    th = theta_init(par, base)
-    for n in ("c_a", "c_c", "c_d"):
-        th[par.index(n)] += 0.5 * math.log(1.2)
-    th[par.index("c_b")] *= 1.8
-    th[par.index("D_log")] = math.log(0.9)
-    th[par.index("A11_log")] = math.log(1.1)
-    th[par.index("Aperp_log")] = math.log(0.95)
-    M = np.asarray(mobility_from_theta(par, jnp.asarray(th), base))
+    M = perturbed_mobility(p.mobility_ref, info.reference_viscosity_Pa_s, C_scale=1.2, c13_scale=1.8, D_scale=0.9,
+                           A11_scale=1.1, Aperp_scale=0.95)
     return p._replace(mobility_ref=jnp.asarray(M)), info, M
 
 
 def _true_values(M):
-    return {"C11": M[3, 3], "C13": M[3, 5], "C33": M[5, 5], "D11": M[0, 3], "A11": M[0, 0],
-            "A22_A33": 0.5 * (M[1, 1] + M[2, 2])}
+    return {k: v for k, v in mobility_values(M).items() if k in EXCITED}
 
 
 @pytest.fixture(scope="module")
@@ -114,6 +105,27 @@ def test_coverage_20_seeds(truth, program10):
         assert hits[n] >= 18, (n, hits[n])
 
 
+def test_batched_fit_equals_single_fits(truth, program10):
+    """fit_windows_batch (normal equations vmapped over logs) == fit_logs on each log."""
+    import jax
+
+    p, info, M = truth
+    cfg = FitConfig(progress=False, compensation=False, max_iter=12, refine_iter=4)
+    logs = [simulate_log(p, program10, duration_s=10.0, rate_Hz=30.0, seed=s) for s in (31, 32)]
+    singles = [fit_logs([lg], cfg) for lg in logs]
+    preps = [prepare([lg], cfg) for lg in logs]
+    _, par, base, _, spec, th0, Z0, _ = preps[0]
+    datas = jax.tree_util.tree_map(lambda *a: jnp.stack(a), *[pp[3] for pp in preps])
+    th_b, std_b, ident, _ = fit_windows_batch(datas, par, base, spec, th0, Z0, cfg)
+    for b, res in enumerate(singles):
+        std1 = np.sqrt(np.diag(res.theta_cov))
+        ok = ident & np.isfinite(std1)
+        assert ok.sum() >= 6
+        np.testing.assert_allclose(th_b[b][ok], res.theta[ok], rtol=0, atol=1e-3 * float(np.min(std1[ok])) + 1e-12)
+        np.testing.assert_allclose(std_b[b][ok], std1[ok], rtol=1e-4)
+    assert not np.allclose(th_b[0], th_b[1])  # two different noise draws, two different fits
+
+
 def test_gradient_matches_finite_differences(truth, program10):
     """∇L = Jᵀ W r from the forward-mode Jacobian (what LM uses) against central differences of L."""
     p, info, M = truth
@@ -121,7 +133,9 @@ def test_gradient_matches_finite_differences(truth, program10):
     logs, par, base, data, spec, th, Z, _ = prepare([lg], FitConfig())
     th = th + 0.02 * jnp.arange(1, th.shape[0] + 1) / th.shape[0]
     fw = data.mask
-    _, _, _, gg, gz, _, _ = F.normal_jit(par, spec, th, Z, data, base, fw, 3.0, "huber")
+    ne = F.normal_jit(par, spec, th, Z, data, base, fw, 3.0, "huber")
+    gg, gz = ne.gg, ne.gz
+    assert abs(float(ne.cost) - float(F.cost_jit(par, spec, 3.0, "huber", th, Z, data, base, fw))) <= 1e-9 * float(ne.cost)
     for i in (0, 1, 2, par.index("D_log"), par.index("A11_log"), par.index("Aperp_log")):
         h = 1e-6
         e = jnp.zeros_like(th).at[i].set(h)

@@ -1,0 +1,55 @@
+"""XLA compile options for the large differentiated programs (compile time on CPU).
+
+On XLA:CPU the compile of a forward-mode Jacobian of a rollout (identification) is a
+large part of a cold run.  Two options shorten it without a measurable run-time cost
+(docs/identify.md, benchmarks/identify_fit.py):
+
+* ``xla_cpu_use_fusion_emitters = False`` — the classic loop-fusion emitters instead of
+  the newer MLIR fusion emitters: −25 … −30 % compile time of the identification Jacobian;
+* ``xla_llvm_disable_expensive_passes = True`` — skips LLVM's costliest passes.
+
+The options are only used where this jaxlib knows them (checked once by compiling a
+trivial program): an unknown option is an error in XLA, so an older/newer jaxlib falls
+back to the default compile.  GPU backends ignore them (they are CPU flags).
+"""
+
+from __future__ import annotations
+
+import functools
+
+import jax
+
+__all__ = ["FAST_COMPILE_OPTIONS", "fast_compile_options", "jit_fast_compile"]
+
+FAST_COMPILE_OPTIONS = {"xla_cpu_use_fusion_emitters": False}
+
+
+@functools.lru_cache(maxsize=None)
+def _supported(items: tuple) -> bool:
+    if jax.default_backend() != "cpu":
+        return False
+    try:
+        jax.jit(lambda x: x + 1.0, compiler_options=dict(items)).lower(1.0).compile()
+        return True
+    except Exception:  # noqa: BLE001 — any refusal of the options means: do not use them
+        return False
+
+
+def fast_compile_options(options=None) -> dict:
+    """``options`` (default :data:`FAST_COMPILE_OPTIONS`) when this backend accepts them, else {}."""
+    opts = dict(FAST_COMPILE_OPTIONS if options is None else options)
+    return opts if opts and _supported(tuple(sorted(opts.items()))) else {}
+
+
+def jit_fast_compile(fun, options=None, **jit_kwargs):
+    """``jax.jit(fun, **jit_kwargs)`` with :func:`fast_compile_options`, decided at the
+    first call (so importing a module does not initialise the backend)."""
+    compiled = {}
+
+    @functools.wraps(fun)
+    def call(*args, **kwargs):
+        if "f" not in compiled:
+            compiled["f"] = jax.jit(fun, compiler_options=fast_compile_options(options) or None, **jit_kwargs)
+        return compiled["f"](*args, **kwargs)
+
+    return call
