@@ -207,7 +207,9 @@ def _fit_core(normal_fn, noise, th, Z, data, config: FitConfig, bar=None):
     if bar is not None:
         bar.set_description("identify (Adam + LM)")
     if config.n_adam > 0:
-        th, Z, ne = F.adam_warmup(th, Z, ne, normal, n_steps=int(config.n_adam), lr=float(config.adam_lr))
+        th, Z, ne = F.adam_warmup(th, Z, ne, normal, n_steps=int(config.n_adam), lr=float(config.adam_lr),
+                                  callback=None if bar is None else lambda e: (bar.update(1), bar.set_postfix(
+                                      loss=f"{float(np.max(e.cost)):.6g}", stage="Adam")))
     st, it1 = _lm_loop(F.lm_state(th, Z, ne, 1e-2), normal, config.max_iter, bar)
     sig, Zn, fw, n_out = noise(st.ne.r, st.Z, data.mask, data.sigma, float(config.outlier_sigma),
                                bool(config.estimate_noise))
@@ -225,7 +227,7 @@ def fit_logs(logs, config: FitConfig = FitConfig()) -> FitResult:
     bar = None
     if config.progress:
         from tqdm.auto import tqdm
-        bar = tqdm(total=config.max_iter + config.refine_iter, desc="identify", leave=False)
+        bar = tqdm(total=config.n_adam + config.max_iter + config.refine_iter, desc="identify", leave=False)
     normal_fn = lambda t, z, d, w: F.normal_jit(par, spec, t, z, d, base, w, k, kind)  # noqa: E731
     st, data, fw, n_out, iters = _fit_core(normal_fn, F.noise_jit, th, Z, data, config, bar)
     if bar is not None:

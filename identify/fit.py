@@ -182,9 +182,10 @@ def _adam_step(lr):
     return _ADAM_STEP[lr]
 
 
-def adam_warmup(theta, Z, ne: NormalEq, normal, *, n_steps, lr):
+def adam_warmup(theta, Z, ne: NormalEq, normal, *, n_steps, lr, callback=None):
     """``n_steps`` of optax Adam on (θ, Z) with the exact gradient (g_θ, g_Z) of the normal
-    equations; returns the best (θ, Z, NormalEq) seen (per log in the batched fit)."""
+    equations; returns the best (θ, Z, NormalEq) seen (per log in the batched fit).
+    ``callback(ne)`` after each step (progress)."""
     opt, step = _adam_step(float(lr))
     x = (jnp.asarray(theta), jnp.asarray(Z))
     s = opt.init(x)
@@ -192,6 +193,8 @@ def adam_warmup(theta, Z, ne: NormalEq, normal, *, n_steps, lr):
     for _ in range(int(n_steps)):
         x, s = step(x, s, (ne.gg, ne.gz))
         ne = to_host(normal(*x))
+        if callback is not None:
+            callback(ne)
         better = np.isfinite(ne.cost) & (ne.cost < best[2].cost)
         best = (_select(better, np.asarray(x[0]), best[0], np), _select(better, np.asarray(x[1]), best[1], np),
                 NormalEq(*(_select(better, a, b, np) for a, b in zip(ne, best[2]))))

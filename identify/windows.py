@@ -32,7 +32,6 @@ from typing import NamedTuple
 import numpy as np
 import jax.numpy as jnp
 
-from helixjax.rotations import quat_from_angles, body_axes
 
 __all__ = ["WindowData", "WindowSpec", "build_windows", "field_frequency_Hz"]
 
@@ -92,20 +91,36 @@ def _local_field(log, t, h=2e-3):
     return b0, omega_vec
 
 
-def _roll_reference(theta_d, theta_i, B, omega_vec, f_so_Hz):
-    """Roll putting y_B at the field direction ⊥ x_B, lagging it by the synchronous lag."""
-    q0 = np.asarray(quat_from_angles(theta_d, theta_i, 0.0))
-    x, y0, z0 = (np.asarray(a) for a in body_axes(q0))
-    b = B - np.dot(B, x) * x
-    nb = np.linalg.norm(b)
-    if nb < 1e-300:
-        return 0.0
-    b /= nb
-    wx = float(np.dot(omega_vec, x))
-    f = abs(wx) / (2 * np.pi)
-    lag = math.asin(min(f / max(f_so_Hz, 1e-12), 0.95)) * (1.0 if wx >= 0 else -1.0)
-    yb = math.cos(lag) * b - math.sin(lag) * np.cross(x, b)
-    return math.atan2(float(np.dot(yb, z0)), float(np.dot(yb, y0)))
+def axes_at_zero_roll(theta_d, theta_i):
+    """Body axes (x_B, y_B, z_B), each (N, 3), of ``quat_from_angles(θd, θi, 0)`` in numpy:
+    x_B = (cos θi cos θd, cos θi sin θd, sin θi) (eq. 32), y_B horizontal, z_B = x_B × y_B."""
+    cd, sd = np.cos(theta_d), np.sin(theta_d)
+    ci, si = np.cos(theta_i), np.sin(theta_i)
+    x = np.stack([ci * cd, ci * sd, si], axis=-1)
+    y = np.stack([-sd, cd, np.zeros_like(cd)], axis=-1)
+    z = np.stack([-si * cd, -si * sd, ci], axis=-1)
+    return x, y, z
+
+
+def _roll_references(theta_d, theta_i, B, omega_vec, f_so_Hz):
+    """Roll (N,) putting y_B at the field direction ⊥ x_B, lagging it by the synchronous lag.
+
+    ``theta_d``, ``theta_i``, ``f_so_Hz`` (N,); ``B``, ``omega_vec`` (N, 3).  numpy only
+    (eager jnp would compile every primitive in a fresh process)."""
+    x, y0, z0 = axes_at_zero_roll(theta_d, theta_i)
+    rolls = np.zeros(len(theta_d))
+    for n in range(len(theta_d)):
+        b = B[n] - np.dot(B[n], x[n]) * x[n]
+        nb = np.linalg.norm(b)
+        if nb < 1e-300:
+            continue
+        b /= nb
+        wx = float(np.dot(omega_vec[n], x[n]))
+        f = abs(wx) / (2 * np.pi)
+        lag = math.asin(min(f / max(f_so_Hz[n], 1e-12), 0.95)) * (1.0 if wx >= 0 else -1.0)
+        yb = math.cos(lag) * b - math.sin(lag) * np.cross(x[n], b)
+        rolls[n] = math.atan2(float(np.dot(yb, z0[n])), float(np.dot(yb, y0[n])))
+    return rolls
 
 
 def build_windows(logs, *, window_s=1.0, dt_max_s=2e-3, sigma=(50e-6, 0.01745), f_so_Hz=None,
@@ -141,13 +156,17 @@ def build_windows(logs, *, window_s=1.0, dt_max_s=2e-3, sigma=(50e-6, 0.01745), 
             a_ref = [_theil_sen(tt, td)[0], _theil_sen(tt, lg.theta_i_rad[sl][ok])[0]]
             a_ref[1] = float(np.clip(a_ref[1], -np.pi / 2 + 1e-6, np.pi / 2 - 1e-6))
             B, om = _local_field(lg, t0)
-            roll = _roll_reference(a_ref[0], a_ref[1], B, om, fso)
             rows.append(dict(li=li, t0=t0, tau=t - t0, valid=v, pos=np.stack([lg.x_m[sl], lg.y_m[sl], lg.z_m[sl]]),
                              ang=np.stack([lg.theta_d_rad[sl], lg.theta_i_rad[sl]]), p_ref=p_ref, a_ref=a_ref,
-                             roll=roll, visc=float(lg.meta["viscosity_Pa_s"]),
+                             B=B, om=om, fso=fso, visc=float(lg.meta["viscosity_Pa_s"]),
                              mom=float(lg.meta["magnetic_moment_A_m2"]), W=float(lg.meta["net_weight_N"]), log=lg))
     if not rows:
         raise ValueError(f"identify: no window of {window_s} s holds {min_valid} valid frames")
+    rolls = _roll_references(np.array([r["a_ref"][0] for r in rows]), np.array([r["a_ref"][1] for r in rows]),
+                             np.array([r["B"] for r in rows]), np.array([r["om"] for r in rows]),
+                             np.array([r["fso"] for r in rows]))
+    for r, roll in zip(rows, rolls):
+        r["roll"] = float(roll)
     N = len(rows)
     J = max(len(r["tau"]) for r in rows)
     tau_max = max(float(r["tau"][-1]) for r in rows)

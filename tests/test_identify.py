@@ -243,3 +243,15 @@ def test_past_step_out_whole_log_is_refused(tmp_path, capsys):
     rc = main(["identify", str(tmp_path / "so"), "-o", str(out), "--no-progress"])
     err = capsys.readouterr().err
     assert rc == 2 and not out.exists() and "step-out" in err, err
+
+
+def test_numpy_axes_match_rotations():
+    """windows.axes_at_zero_roll (numpy, for the roll references) == rotations.body_axes."""
+    from helixjax.identify.windows import axes_at_zero_roll
+    from helixjax.rotations import body_axes, quat_from_angles
+
+    rng = np.random.default_rng(0)
+    td, ti = rng.uniform(-np.pi, np.pi, 7), rng.uniform(-1.5, 1.5, 7)
+    ref = body_axes(quat_from_angles(jnp.asarray(td), jnp.asarray(ti), jnp.zeros(7)))
+    for a, b in zip(axes_at_zero_roll(td, ti), ref):
+        np.testing.assert_allclose(a, np.asarray(b).T, atol=1e-13)
