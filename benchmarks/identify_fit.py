@@ -1,9 +1,10 @@
 """Identification: cold and warm fit time of one 60 s, 30 Hz log; coverage over 20 seeds.
 
-* cold: ``helixjax identify LOG -o model.json`` in a fresh process (Python start, imports,
-  reading the log, every compilation, the fit, the compensation angles, writing the
-  model) — the wall time a user waits; and the fit's own ``wall_time_s`` (fit_logs,
-  compilation included) from model.json;
+* cold: ``helixjax identify LOG -o model.json`` in a fresh process without the persistent
+  compile cache (Python start, imports, reading the log, every compilation, the fit, the
+  compensation angles, writing the model) — the wall time a user waits on a new machine;
+  and the fit's own ``wall_time_s`` (fit_logs, compilation included) from model.json;
+  then the same with the persistent compile cache filled (a repeated command);
 * warm: fit_logs again on a second noise draw in this process (compiled programs reused);
 * coverage: 20 noise seeds of 60 s logs, how often the 95 % interval (±1.96 std) of each
   excited parameter covers the truth (the issue asks ≥ 18 of 20).
@@ -61,13 +62,20 @@ def main():
             model = os.path.join(tmp, "model.json")
             exe = os.path.join(os.path.dirname(sys.executable), "helixjax")
             cmd = [exe] if os.path.exists(exe) else [sys.executable, "-m", "helixjax"]
-            t0 = time.perf_counter()
-            subprocess.run(cmd + ["identify", log_dir, "-o", model, "--no-progress"], check=True,
-                           stdout=subprocess.DEVNULL)
-            out["cold_cli_wall_s"] = time.perf_counter() - t0
-            out["cold_fit_logs_wall_s"] = json.load(open(model))["fit"]["wall_time_s"]
-            print(f"cold: helixjax identify (fresh process) {out['cold_cli_wall_s']:.1f} s wall; "
+            def cli(env):
+                t0 = time.perf_counter()
+                subprocess.run(cmd + ["identify", log_dir, "-o", model, "--no-progress"], check=True,
+                               stdout=subprocess.DEVNULL, env={**os.environ, **env})
+                return time.perf_counter() - t0, json.load(open(model))["fit"]["wall_time_s"]
+
+            out["cold_cli_wall_s"], out["cold_fit_logs_wall_s"] = cli({"HELIXJAX_COMPILE_CACHE": "0"})
+            print(f"cold: helixjax identify (fresh process, no compile cache) {out['cold_cli_wall_s']:.1f} s wall; "
                   f"fit_logs incl. compilation {out['cold_fit_logs_wall_s']:.1f} s", flush=True)
+            cache = {"HELIXJAX_CACHE_DIR": os.path.join(tmp, "xla"), "HELIXJAX_COMPILE_CACHE": "1"}
+            cli(cache)  # fills the persistent cache
+            out["cached_cli_wall_s"], out["cached_fit_logs_wall_s"] = cli(cache)
+            print(f"with the persistent compile cache filled: {out['cached_cli_wall_s']:.1f} s wall; "
+                  f"fit_logs {out['cached_fit_logs_wall_s']:.1f} s", flush=True)
         cfg = FitConfig(progress=False)
         fit_logs([log_dir], cfg)  # compile in this process
         lg = simulate_log(truth, prog, duration_s=60.0, rate_Hz=30.0, seed=4)

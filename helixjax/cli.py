@@ -22,6 +22,8 @@ typical session (a fresh machine):
 
 Units are SI everywhere (m, s, rad, T, A, Pa·s); file columns carry their unit.
 Run `helixjax COMMAND --help` for the options of each command.
+Compiled programs are kept in ~/.cache/helixjax/xla (HELIXJAX_CACHE_DIR to move it,
+HELIXJAX_COMPILE_CACHE=0 to turn it off), so a repeated command skips most compilation.
 """
 
 
@@ -64,6 +66,9 @@ def main(argv=None) -> int:
     if not getattr(args, "func", None):
         parser.print_help()
         return 0
+    from .compile_options import enable_persistent_cache
+
+    enable_persistent_cache()
     try:
         return int(args.func(args) or 0)
     except ValueError as exc:  # bad input: one clear line, no traceback

@@ -1,4 +1,4 @@
-"""XLA compile options for the large differentiated programs (compile time on CPU).
+"""Compile time: XLA options for the large differentiated programs, persistent cache.
 
 On XLA:CPU the compile of a forward-mode Jacobian of a rollout (identification) is a
 large part of a cold run.  Two options shorten it without a measurable run-time cost
@@ -19,7 +19,7 @@ import functools
 
 import jax
 
-__all__ = ["FAST_COMPILE_OPTIONS", "fast_compile_options", "jit_fast_compile"]
+__all__ = ["FAST_COMPILE_OPTIONS", "fast_compile_options", "jit_fast_compile", "enable_persistent_cache"]
 
 FAST_COMPILE_OPTIONS = {"xla_cpu_use_fusion_emitters": False}
 
@@ -53,3 +53,33 @@ def jit_fast_compile(fun, options=None, **jit_kwargs):
         return compiled["f"](*args, **kwargs)
 
     return call
+
+
+def enable_persistent_cache(min_compile_time_s: float = 1.0):
+    """Keep compiled programs on disk between runs of the ``helixjax`` command.
+
+    JAX's persistent compilation cache (keyed by the program, the compile options and the
+    jax/jaxlib version) in ``$HELIXJAX_CACHE_DIR``, else ``$XDG_CACHE_HOME/helixjax/xla``
+    (default ``~/.cache/helixjax/xla``); programs that compiled in under
+    ``min_compile_time_s`` are not stored.  A second ``helixjax identify`` of a log of the
+    same layout then skips the ~5 s compile of the Jacobian; the first run on a machine
+    still compiles everything.  Off with ``HELIXJAX_COMPILE_CACHE=0``; a cache directory
+    the user chose through ``JAX_COMPILATION_CACHE_DIR`` is kept.  Returns the directory
+    used, or None (off, or not writable: never an error)."""
+    import os
+
+    if os.environ.get("HELIXJAX_COMPILE_CACHE", "1").strip().lower() in ("0", "false", "no", "off"):
+        return None
+    if os.environ.get("JAX_COMPILATION_CACHE_DIR"):
+        return os.environ["JAX_COMPILATION_CACHE_DIR"]
+    d = os.environ.get("HELIXJAX_CACHE_DIR") or os.path.join(
+        os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache"), "helixjax", "xla")
+    try:
+        os.makedirs(d, exist_ok=True)
+        if not os.access(d, os.W_OK):
+            return None
+        jax.config.update("jax_compilation_cache_dir", d)
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", float(min_compile_time_s))
+    except Exception:  # noqa: BLE001 — a cache is an optimisation, never a failure
+        return None
+    return d

@@ -1,6 +1,7 @@
 import os
 
 os.environ.setdefault("MPLBACKEND", "Agg")
+os.environ["HELIXJAX_COMPILE_CACHE"] = "0"  # tests compile from scratch (no state from earlier runs)
 
 import jax  # noqa: E402
 
