@@ -132,7 +132,7 @@ def make_follow_controller(path, config: FollowConfig, frame_period_s: float, co
         else:
             cmd = model_field(fp.model, x_B, fp.freq_Hz, fp.B0_T, Oy, Oz, fs.phase_rad, t_s)
         B, dB = field_and_rate(base_fn, cmd, t_s)
-        _, clog = apply_limits(coils, B, dB)
+        _, clog = apply_limits(coils, B, dB, smooth=config.smooth)
         # compensation angles corrected online (an integral action on the distances; the
         # paper's §5.6 observes that feedback "corrects the compensation angle errors"):
         # δ̂ ← δ̂ − γ T_f g(d) (d_y, d_z), bounded; γ = 0 keeps the paper's fixed angles.  The

@@ -5,9 +5,39 @@ lateral error, kt damps).  Here they are optimised with Adam on a scenario-avera
 objective, differentiating through the batched closed-loop rollout of the magnetic plant
 (:func:`helixjax.control.closed_loop.follow_rollout`, gains shared by the batch).
 
-Decision variables θ (log scale, so gains stay positive): ``log kd1, log kt1, log kd2,
-log kt2`` (+ ``log λ`` with the paper synthesis, where λ of eq. 31 acts; + the compensation
-angles δθd, δθi in rad with ``tune_angles``).  θ is kept within ±``log_box`` of its start.
+Decision variables θ (:func:`theta_names`).  Inside the chained form's domain the law makes
+the distance errors obey z'' + kt z' + kd z = 0 in arc length (Proposition 4.1, eqs.
+25–27), a second-order system of natural wavenumber ωn = √kd (1/m) and damping ratio
+ζ = kt / (2 √kd).  θ is that pair per axis, ``log_wn1_per_m, zeta1_logit, log_wn2_per_m,
+zeta2_logit``, with
+
+    kd = ωn²,   kt = 2 ζ ωn,   ζ = ζ_min + (ζ_max − ζ_min) · σ(ζ̃)                   (T1)
+
+(σ the logistic function, ``zeta_box`` = (ζ_min, ζ_max) = (0.7, 2)): every iterate is
+positive and at least 0.7-damped by construction (+ ``log λ`` with the paper synthesis,
+where λ of eq. 31 acts; + the compensation angles δθd, δθi in rad with ``tune_angles``).
+log ωn stays within ±``log_box``/2 of its start (kd within ×/÷ e^log_box).
+
+Climb bound (vertical axis; :func:`climb_limit_log_wn2`).  The swimmer is heavy: it holds
+its altitude with its axis inclined by δθi (the model's hold angle, ~0.8–1 rad for shm), so
+the vertical law can raise the axis by at most π/2 − δθi − (path inclination) before the
+axis passes the vertical, where the heading θd is undefined, the chained form leaves its
+domain and the swimmer stalls and sinks (what the earlier 3 s tuning ran into:
+docs/tuning.md).  From a start z0 below the path with z0' = 0, the solution of
+z'' + kt z' + kd z = 0 has the peak slope
+
+    max_s |z'| = z0 ωn g(ζ),   g(ζ) = exp(−ζ acos ζ / √(1 − ζ²))  (ζ < 1; acosh for ζ > 1;
+                                g(1) = 1/e)                                              (T2)
+
+so the iterates are kept (projected after every step) inside
+
+    atan(z_max ωn2 g(ζ2)) ≤ π/2 − δθi − max_s θi_path(s) − ``climb_margin_rad``        (T3)
+
+with z_max the largest start offset of the scenarios (``offset_range_m[1]``) and
+``climb_margin_rad`` = 0.12 rad (the peak inclination measured in closed loop exceeds
+(T2)'s by 0.04–0.09 rad: latency, the turn out of the heading error; docs/tuning.md).
+Initial gains beyond (T3) set the bound to their own peak slope instead: the tuning never
+makes the climb more aggressive than its start.
 
 Scenarios (:func:`make_scenarios`, numpy ``seed``): start offsets U(1, 5) mm in a random
 direction ⊥ the path, heading errors U(0, 30°) to a random side, fluid viscosity ±10 %
@@ -15,28 +45,40 @@ direction ⊥ the path, heading errors U(0, 30°) to a random side, fluid viscos
 disturbance force of random direction and magnitude U(0, ``disturbance_frac``) × net
 weight, and the camera noise (PRNG key from the seed).
 
-Objective (:func:`objective_terms`, distances in mm)::
+Objective (:func:`objective_terms`, distances in mm; RMS pooled over scenarios and frames,
+as ``follow``'s Table 2 measures pool the swimmers)::
 
-    J = mean_b RMS_b(|d|) + w_settle · mean_b RMS_b(|d|, t ≥ settle_frac·T)
-        + w_effort · mean (I/I_max)² + w_sat · mean (1 − σ)
+    J = RMS(|d|) + w_settle · RMS(|d|, t ≥ settle_frac·T) + w_effort · mean (I/I_max)²
+        + w_sat · mean (1 − σ)
 
 |d|² = d_y² + d_z² of the TRUE pose (reference point p_OG + ℓ x_B, as ``follow``), I the
 coil currents of the log, σ the coil-limit scale (1 below the limits; the limits are
-enforced by the uniform field scaling of coils.apply_limits, so they always hold).
+enforced by the uniform field scaling of coils.apply_limits, so they always hold).  The
+training horizon T is ``horizon_s`` = 10 s (the convergence from 1–5 mm takes ~4 length
+scales 1/ωn ≈ 16 mm ≈ 10 s at 1.7 mm/s, then the start of the steady phase).
+
+Evaluation: the true controller (``smooth=False``) over the longer ``validate_horizon_s``
+(20 s): random search (ranked by J's distance terms over the first ``horizon_s``), the
+validation and the held-out comparison.  Validation (:func:`validate`, a safety net): each
+method keeps its best candidate — Adam's iterates by training J, random search's draws by
+their true J — whose pooled RMS over t ≥ settle_frac · 20 s is not above the initial
+gains' on the training scenarios AND on deterministic worst-case starts
+(:func:`make_stress_scenarios`: 5 mm below the path, 30° heading error); if none of the
+first ``VALIDATE_MAX_CHECKS`` passes, the initial gains are kept.
 
 Surrogates: the gradient uses ``FollowConfig(smooth=True)`` (tanh for sign(u1) and the
-sign of (31), softplus clips, smooth |Ω| limit, log-sum-exp coil scaling); every reported
-number (training selection of random search, held-out) uses the true controller
-``smooth=False``.  Memory: ``RolloutConfig(checkpoint=True)`` rematerialises each camera
-frame in the reverse pass, so memory grows with the number of frames times the carry, not
-with the physics steps inside a frame; :func:`estimate_grad_bytes` checks a run against the
-available RAM before compiling.
+sign of (31), softplus clips, smooth |Ω| limit, log-sum-exp coil scaling, also in the
+loop's coil log that the effort and saturation terms read).  Physics step:
+``dt_scale`` × the preset's recommended step (5 ms for shm instead of 2 ms; the RMS of the
+rollout changes by < 1 µm, docs/tuning.md).  Memory: ``RolloutConfig(checkpoint=True)``
+rematerialises each camera frame in the reverse pass; :func:`estimate_grad_bytes` checks a
+run against the available RAM before compiling.
 
-Gradient modes: ``grad_mode="forward"`` (default) — one forward-mode jvp per parameter, one
-compiled program called P times; memory independent of the horizon, cost ∝ P (4–5 here),
-and on this CPU both faster to compile and to run than reverse mode (benchmarks/
-tune_gradient.py, docs/tuning.md); ``grad_mode="reverse"`` — value_and_grad through the
-checkpointed rollout (cost independent of P; the choice for many parameters).
+Gradient modes: ``grad_mode="forward"`` (default) — forward mode with the P tangents
+batched in one program (jacfwd: the primal once, the tangent ops on (P, N) arrays); memory
+independent of the horizon; on this CPU it compiles ~30 s faster than reverse mode and runs
+on par with it (benchmarks/tune_gradient.py, docs/tuning.md); ``grad_mode="reverse"`` — value_and_grad
+through the checkpointed rollout (cost independent of P; the choice for many parameters).
 """
 
 from __future__ import annotations
@@ -48,9 +90,12 @@ from typing import NamedTuple
 
 import numpy as np
 
-__all__ = ["TuneSettings", "Scenarios", "make_scenarios", "theta_names", "theta_from_params", "apply_theta",
-           "objective_terms", "estimate_grad_bytes", "memory_limit_bytes", "check_settings", "Tuner", "tune",
-           "run_tune", "get_tuner", "random_search", "setup", "tune_from_cli_defaults", "DEFAULTS"]
+__all__ = ["TuneSettings", "Scenarios", "make_scenarios", "make_stress_scenarios", "theta_names", "theta_from_params", "apply_theta",
+           "log_gain_names", "log_gains_from_params", "log_gains_from_theta", "theta_from_log_gains",
+           "apply_log_gains", "peak_slope_factor", "climb_limit_log_wn2", "ClimbBound", "climb_bound",
+           "project_theta", "gains_summary", "objective_terms", "estimate_grad_bytes", "memory_limit_bytes", "check_settings",
+           "Tuner", "tune", "run_tune", "get_tuner", "random_search", "validate", "setup",
+           "tune_from_cli_defaults", "DEFAULTS"]
 
 DEG = math.pi / 180.0
 
@@ -65,9 +110,9 @@ class TuneSettings(NamedTuple):
     steps: int = 12  # Adam steps (each one gradient of `batch` rollouts)
     batch: int = 4  # training scenarios
     seed: int = 0
-    horizon_s: float = 3.0  # simulated time per rollout (a short segment of the path)
-    lr: float = 0.12  # Adam step in log-gain units
-    log_box: float = math.log(20.0)  # |θ − θ0| ≤ log_box
+    horizon_s: float = 10.0  # simulated time per training rollout (convergence + start of the steady phase)
+    lr: float = 0.12  # Adam step (θ units: log ωn, logit ζ)
+    log_box: float = math.log(20.0)  # |log kd − log kd0| ≤ log_box (|log ωn − log ωn0| ≤ log_box/2)
     tune_lam: bool | None = None  # None: tune λ only with synthesis="paper" (the only one using it)
     tune_angles: bool = False
     w_settle: float = 1.0
@@ -79,11 +124,16 @@ class TuneSettings(NamedTuple):
     viscosity_spread: float = 0.10
     disturbance_frac: float = 0.02  # max |F_dist| / net weight
     heldout_chunks: int = 2  # held-out scenarios = heldout_chunks × batch (other seed)
-    random_search_factor: float = math.log(3.0)  # log-uniform ±factor around the defaults
-    grad_mode: str = "forward"  # "forward" (one jvp per parameter; measured faster here) or "reverse"
+    random_search_factor: float = math.log(3.0)  # kd log-uniform ×/÷ e^factor around the start, ζ uniform in the box
+    grad_mode: str = "forward"  # "forward" (batched tangents; shorter compile here) or "reverse"
     checkpoint: bool = True
-    dt_s: float | None = None  # physics step; None: the preset's recommended
+    dt_s: float | None = None  # physics step; None: dt_scale × the preset's recommended
     memory_fraction: float = 0.5  # estimated peak must stay below this fraction of available RAM
+    zeta_box: tuple = (0.7, 2.0)  # damping-ratio range of (T1)
+    climb_bound: bool = True  # keep (T3)
+    climb_margin_rad: float = 0.12  # margin to the vertical in (T3): the measured overshoot of (T2) is 0.04–0.09 rad
+    validate_horizon_s: float = 20.0  # true-controller evaluation horizon (random search, validation, held-out)
+    dt_scale: float = 2.5  # dt_s = None: dt_scale × preset recommended step (integer steps per camera frame)
 
 
 DEFAULTS = TuneSettings()
@@ -91,6 +141,9 @@ DEFAULTS = TuneSettings()
 # LLVM's expensive passes dominate the compile of the differentiated closed loop on CPU
 # (~25 % of it) without a measurable run-time benefit (benchmarks/tune_gradient.py)
 COMPILER_OPTIONS = {"xla_llvm_disable_expensive_passes": True}
+
+VALIDATE_MAX_CHECKS = 6  # candidates validated per method (best first) before falling back to the start
+ZETA_LOGIT_MAX = 8.0  # |ζ̃| bound (σ' > 3e-4 there: the iterate can come back from a box edge)
 
 
 class Scenarios(NamedTuple):
@@ -102,39 +155,90 @@ class Scenarios(NamedTuple):
 
 
 # ----------------------------------------------------------------------------------
-# parameters
+# parameters: decision variables θ (T1) and log-gains φ
 # ----------------------------------------------------------------------------------
 def _tune_lam(s: TuneSettings) -> bool:
     return (s.synthesis == "paper") if s.tune_lam is None else bool(s.tune_lam)
 
 
-def theta_names(s: TuneSettings):
-    names = ["log_kd1", "log_kt1", "log_kd2", "log_kt2"]
+def _tail_names(s: TuneSettings):
+    names = []
     if _tune_lam(s):
         names.append("log_lam")
     if s.tune_angles:
         names += ["delta_theta_d_rad", "delta_theta_i_rad"]
-    return tuple(names)
+    return names
+
+
+def theta_names(s: TuneSettings):
+    """Names of the decision variables θ (T1)."""
+    return tuple(["log_wn1_per_m", "zeta1_logit", "log_wn2_per_m", "zeta2_logit"] + _tail_names(s))
+
+
+def log_gain_names(s: TuneSettings):
+    """Names of the log-gain vector φ (what the rollout takes; the evaluation's input)."""
+    return tuple(["log_kd1", "log_kt1", "log_kd2", "log_kt2"] + _tail_names(s))
+
+
+def _zeta(u, box, xp):
+    lo, hi = box
+    return lo + (hi - lo) / (1.0 + xp.exp(-u))
+
+
+def log_gains_from_theta(theta, s: TuneSettings):
+    """φ = (log kd1, log kt1, log kd2, log kt2, …) of θ by (T1); numpy or jax arrays, θ (P[, N])."""
+    if isinstance(theta, np.ndarray):
+        xp = np
+    else:
+        import jax.numpy as xp
+    lw1, u1, lw2, u2 = theta[0], theta[1], theta[2], theta[3]
+    z1, z2 = _zeta(u1, s.zeta_box, xp), _zeta(u2, s.zeta_box, xp)
+    head = [2.0 * lw1, xp.log(2.0 * z1) + lw1, 2.0 * lw2, xp.log(2.0 * z2) + lw2]
+    return xp.stack(head + [theta[i] for i in range(4, theta.shape[0])])
+
+
+def _zeta_of(kd, kt):
+    return kt / (2.0 * math.sqrt(kd))
+
+
+def theta_from_log_gains(phi, s: TuneSettings):
+    """θ of φ (numpy, unbatched); ValueError if a damping ratio lies outside ``zeta_box``."""
+    phi = np.asarray(phi, dtype=np.float64)
+    lo, hi = s.zeta_box
+    th = []
+    for ax, (ikd, ikt) in enumerate(((0, 1), (2, 3)), start=1):
+        kd, kt = math.exp(phi[ikd]), math.exp(phi[ikt])
+        z = _zeta_of(kd, kt)
+        if not lo < z < hi:
+            raise ValueError(f"initial gains: damping ratio ζ{ax} = kt{ax}/(2√kd{ax}) = {z:.3g} is outside zeta_box "
+                             f"({lo}, {hi}) (kd{ax} = {kd:.4g} /m², kt{ax} = {kt:.4g} /m); choose kt{ax} = 2ζ√kd{ax} "
+                             f"inside the box or widen zeta_box")
+        th += [0.5 * phi[ikd], math.log((z - lo) / (hi - z))]
+    return np.asarray(th + list(phi[4:]), dtype=np.float64)
+
+
+def log_gains_from_params(fp, s: TuneSettings):
+    """φ0 (numpy) from FollowParams ``fp``."""
+    law = fp.law
+    ph = [math.log(float(law.kd1_per_m2)), math.log(float(law.kt1_per_m)), math.log(float(law.kd2_per_m2)),
+          math.log(float(law.kt2_per_m))]
+    if _tune_lam(s):
+        ph.append(math.log(float(fp.lam_T_s_per_rad)))
+    if s.tune_angles:
+        ph += [float(law.delta_theta_d_rad), float(law.delta_theta_i_rad)]
+    return np.asarray(ph, dtype=np.float64)
 
 
 def theta_from_params(fp, s: TuneSettings):
-    """θ0 (numpy) from FollowParams ``fp``."""
-    law = fp.law
-    th = [math.log(float(law.kd1_per_m2)), math.log(float(law.kt1_per_m)), math.log(float(law.kd2_per_m2)),
-          math.log(float(law.kt2_per_m))]
-    if _tune_lam(s):
-        th.append(math.log(float(fp.lam_T_s_per_rad)))
-    if s.tune_angles:
-        th += [float(law.delta_theta_d_rad), float(law.delta_theta_i_rad)]
-    return np.asarray(th, dtype=np.float64)
+    """θ0 (numpy) from FollowParams ``fp`` (not yet projected on the climb bound)."""
+    return theta_from_log_gains(log_gains_from_params(fp, s), s)
 
 
-def apply_theta(fp, theta, s: TuneSettings):
-    """FollowParams with θ substituted (θ may carry a trailing batch axis, θ (P[, N]))."""
+def apply_log_gains(fp, phi, s: TuneSettings):
+    """FollowParams with the log-gain vector φ substituted (φ may carry a trailing batch axis)."""
     import jax.numpy as jnp
 
-    names = theta_names(s)
-    ex = {n: theta[i] for i, n in enumerate(names)}
+    ex = {n: phi[i] for i, n in enumerate(log_gain_names(s))}
     law = fp.law._replace(kd1_per_m2=jnp.exp(ex["log_kd1"]), kt1_per_m=jnp.exp(ex["log_kt1"]),
                           kd2_per_m2=jnp.exp(ex["log_kd2"]), kt2_per_m=jnp.exp(ex["log_kt2"]))
     if s.tune_angles:
@@ -143,6 +247,13 @@ def apply_theta(fp, theta, s: TuneSettings):
     if "log_lam" in ex:
         fp = fp._replace(lam_T_s_per_rad=jnp.exp(ex["log_lam"]))
     return fp
+
+
+def apply_theta(fp, theta, s: TuneSettings):
+    """FollowParams with θ substituted through (T1) (θ may carry a trailing batch axis, θ (P[, N]))."""
+    import jax.numpy as jnp
+
+    return apply_log_gains(fp, log_gains_from_theta(jnp.asarray(theta), s), s)
 
 
 def _check_initial_gains(gains):
@@ -156,6 +267,93 @@ def _check_initial_gains(gains):
             raise ValueError(f"initial gain {k} must be a number; got {v!r}") from None
         if not math.isfinite(f) or f <= 0:
             raise ValueError(f"initial gain {k} must be finite and > 0 (the log-gains are optimised); got {v!r}")
+
+
+# ----------------------------------------------------------------------------------
+# climb bound (T2)–(T3)
+# ----------------------------------------------------------------------------------
+def peak_slope_factor(zeta):
+    """g(ζ) of (T2): max_s |z'(s)| / (z0 ωn) for z'' + 2ζωn z' + ωn² z = 0, z(0) = z0, z'(0) = 0."""
+    z = float(zeta)
+    if not z > 0:
+        raise ValueError(f"zeta must be > 0; got {zeta!r}")
+    if abs(z - 1.0) < 1e-6:
+        return math.exp(-1.0)
+    if z < 1.0:
+        return math.exp(-z * math.acos(z) / math.sqrt(1.0 - z * z))
+    return math.exp(-z * math.acosh(z) / math.sqrt(z * z - 1.0))
+
+
+class ClimbBound(NamedTuple):
+    """Data of (T3): the available climb angle, the worst start offset, the resulting bound on
+    the peak slope z_max ωn2 g(ζ2), and what they came from."""
+
+    margin_rad: float  # π/2 − δθi − path inclination − climb_margin_rad
+    z_max_m: float
+    hold_inclination_rad: float  # δθi of the controller's model at the run's frequency
+    path_inclination_rad: float  # max over the path of its tangent's inclination
+    start_slope: float  # z_max ωn2 g(ζ2) of the initial gains
+    max_slope: float  # the bound: max(tan(margin_rad), start_slope)
+
+
+def climb_bound(path, fp, s: TuneSettings):
+    """:class:`ClimbBound` of a setting (``fp`` carries the initial gains), or None with
+    ``climb_bound=False``.  Where the initial gains already exceed (T3) (the identified shm
+    model holds its axis at δθi ≈ 1 rad: the defaults do), the bound is their own peak slope:
+    the tuning never makes the climb more aggressive than its start."""
+    if not s.climb_bound:
+        return None
+    import jax
+    import jax.numpy as jnp
+
+    from helixjax import paths
+
+    L = float(paths.length_m(path))
+    xs = jax.vmap(lambda q: paths.frame_at(path, q).x_F)(jnp.linspace(0.0, L, 257))
+    incl = float(np.max(np.arcsin(np.clip(np.asarray(xs)[:, 2], -1.0, 1.0))))
+    di = float(fp.law.delta_theta_i_rad)
+    margin = 0.5 * math.pi - di - max(incl, 0.0) - float(s.climb_margin_rad)
+    z_max = float(s.offset_range_m[1])
+    kd2, kt2 = float(fp.law.kd2_per_m2), float(fp.law.kt2_per_m)
+    start = z_max * math.sqrt(kd2) * peak_slope_factor(_zeta_of(kd2, kt2))
+    return ClimbBound(margin, z_max, di, incl, start, max(math.tan(max(margin, 0.0)), start))
+
+
+def climb_limit_log_wn2(zeta2, cb: ClimbBound):
+    """Largest log ωn2 allowed by (T3) at damping ratio ``zeta2``."""
+    return math.log(cb.max_slope / (cb.z_max_m * peak_slope_factor(zeta2)))
+
+
+def project_theta(theta, theta0, s: TuneSettings, cb: ClimbBound | None):
+    """θ (numpy) projected on the feasible set: the boxes around θ0, |ζ̃| ≤ ZETA_LOGIT_MAX,
+    then log ωn2 ≤ the climb limit (T3) at the iterate's ζ2."""
+    th = np.array(theta, dtype=np.float64)
+    th0 = np.asarray(theta0, dtype=np.float64)
+    for i in (0, 2):
+        th[i] = np.clip(th[i], th0[i] - 0.5 * s.log_box, th0[i] + 0.5 * s.log_box)
+    for i in (1, 3):
+        th[i] = np.clip(th[i], -ZETA_LOGIT_MAX, ZETA_LOGIT_MAX)
+    if th.shape[0] > 4:
+        th[4:] = np.clip(th[4:], th0[4:] - s.log_box, th0[4:] + s.log_box)
+    if cb is not None:
+        z2 = float(_zeta(th[3], s.zeta_box, np))
+        th[2] = min(th[2], climb_limit_log_wn2(z2, cb))
+    return th
+
+
+def gains_summary(phi, s: TuneSettings, cb: ClimbBound | None = None):
+    """kd, kt, ωn, ζ per axis of a log-gain vector (and the climb ratio of (T3): ≤ 1 inside)."""
+    phi = np.asarray(phi, dtype=np.float64)
+    out = {}
+    for ax, (ikd, ikt) in enumerate(((0, 1), (2, 3)), start=1):
+        kd, kt = math.exp(phi[ikd]), math.exp(phi[ikt])
+        out[f"kd{ax}_per_m2"], out[f"kt{ax}_per_m"] = kd, kt
+        out[f"wn{ax}_per_m"], out[f"zeta{ax}"] = math.sqrt(kd), _zeta_of(kd, kt)
+    if cb is not None:
+        slope = cb.z_max_m * out["wn2_per_m"] * peak_slope_factor(out["zeta2"])
+        out["climb_slope"] = slope
+        out["climb_ratio"] = slope / cb.max_slope  # ≤ 1 inside (T3)
+    return out
 
 
 # ----------------------------------------------------------------------------------
@@ -186,42 +384,89 @@ def make_scenarios(path, fp, true_params, info, n, seed, s: TuneSettings = DEFAU
     return Scenarios(state0, plant, jax.random.PRNGKey(int(seed)), off, head)
 
 
+def make_stress_scenarios(path, fp, true_params, info, n, seed, s: TuneSettings = DEFAULTS) -> Scenarios:
+    """``n`` deterministic worst-case starts for the validation: the largest offset
+    (``offset_range_m[1]``) below the path — directions spread over ±25° about −z_F — with the
+    largest heading error (``heading_max_rad``) to alternating sides, nominal fluid, no
+    disturbance force; the climb (T3) is hardest there."""
+    import jax
+    import jax.numpy as jnp
+
+    from helixjax import paths, rotations
+    from helixjax.heading import axis_from_disturbance
+    from helixjax.plant import PlantState
+
+    if n < 1:
+        raise ValueError(f"the scenario set is empty (batch {n}); need ≥ 1 scenario")
+    s_start = 0.01
+    fr = paths.frame_at(path, s_start)
+    ang = -0.5 * math.pi + (np.linspace(-25.0, 25.0, n) if n > 1 else np.zeros(1)) * DEG
+    z0 = float(s.offset_range_m[1])
+    off = np.cos(ang)[None] * np.asarray(fr.y_F)[:, None] + np.sin(ang)[None] * np.asarray(fr.z_F)[:, None]
+    p_ref = np.asarray(fr.point)[:, None] + z0 * off
+    side = np.where(np.arange(n) % 2 == 0, 1.0, -1.0)
+    di, ell = float(fp.law.delta_theta_i_rad), float(fp.reference_offset_m)
+    td0, ti0 = (float(a) for a in rotations.angles_from_axis(axis_from_disturbance(fr.x_F, 0.0, di)))
+    roll = np.random.default_rng(seed).uniform(0, 2 * np.pi, n)
+    q0 = rotations.quat_from_angles(jnp.asarray(td0 + side * s.heading_max_rad), jnp.full(n, ti0), jnp.asarray(roll))
+    x_B = np.asarray(rotations.body_axes(q0)[0])
+    state0 = PlantState(jnp.asarray(p_ref - ell * x_B), q0)
+    plant = true_params._replace(viscosity_Pa_s=jnp.asarray(np.full(n, float(info.viscosity_Pa_s))),
+                                 disturbance_force_N=jnp.asarray(np.repeat(np.asarray(true_params.disturbance_force_N)[:, None], n, 1)))
+    return Scenarios(state0, plant, jax.random.PRNGKey(int(seed)), np.full(n, z0), np.full(n, s.heading_max_rad))
+
+
 # ----------------------------------------------------------------------------------
 # objective
 # ----------------------------------------------------------------------------------
-def objective_terms(traj, path, fp, rcfg, s: TuneSettings, coils=None):
-    """Objective terms of a batched trajectory (module docstring); returns a dict of arrays:
-    ``J`` (scalar), ``rms_m`` (N,) RMS distance over the run, ``late_rms_m`` (N,), ``effort``,
-    ``sat``."""
+def _true_d2_mm2(traj, path, fp):
+    """|d|² (mm²) of the true pose per frame, (T, N)."""
     import jax
     import jax.numpy as jnp
 
     from .closed_loop import true_errors
-    from .coils import default_coils
 
-    coils = default_coils() if coils is None else coils
     di, dd, ell = fp.law.delta_theta_i_rad, fp.law.delta_theta_d_rad, fp.reference_offset_m
     # errors of the true pose; δ / ℓ enter only the angle errors and the reference point
     te = jax.vmap(lambda P, Q, a, b, l: jnp.stack(true_errors(path, P, Q, a, b, l), axis=1),
                   in_axes=(-1, -1, _ax(dd), _ax(di), _ax(ell)), out_axes=-1)
     q = te(traj.position_m[1:], traj.quat[1:], dd, di, ell)  # (T, 5, N)
-    d2 = (q[:, 1] ** 2 + q[:, 3] ** 2) * 1e6  # mm²
+    return (q[:, 1] ** 2 + q[:, 3] ** 2) * 1e6
+
+
+def objective_terms(traj, path, fp, rcfg, s: TuneSettings, coils=None):
+    """Objective terms of a batched trajectory (module docstring); returns a dict of arrays:
+    ``J`` (scalar), ``rms_m`` (N,) RMS distance over the run per scenario, ``late_rms_m`` (N,),
+    ``effort``, ``sat``."""
+    import jax.numpy as jnp
+
+    from .coils import default_coils
+
+    coils = default_coils() if coils is None else coils
+    d2 = _true_d2_mm2(traj, path, fp)
     T = d2.shape[0]
     k_late = min(int(s.settle_frac * T), T - 1)  # static
-    rms = jnp.sqrt(jnp.mean(d2, axis=0) + 1e-12)
-    late_rms = jnp.sqrt(jnp.mean(d2[k_late:], axis=0) + 1e-12)
+    ms, ms_late = jnp.mean(d2, axis=0), jnp.mean(d2[k_late:], axis=0)
     I = traj.log["current_A"]  # (T, 3, N)
     Imax = jnp.asarray(coils.current_limit_A)[None, :, None]
     effort = jnp.mean((I / Imax) ** 2)
     sat = jnp.mean(1.0 - traj.log["coil_scale"])
-    J = jnp.mean(rms) + s.w_settle * jnp.mean(late_rms) + s.w_effort * effort + s.w_sat * sat
-    return dict(J=J, rms_m=rms * 1e-3, late_rms_m=late_rms * 1e-3, effort=effort, sat=sat)
+    # pooled over scenarios and frames (every scenario has T frames)
+    J = jnp.sqrt(jnp.mean(ms) + 1e-12) + s.w_settle * jnp.sqrt(jnp.mean(ms_late) + 1e-12) + s.w_effort * effort + \
+        s.w_sat * sat
+    return dict(J=J, rms_m=jnp.sqrt(ms + 1e-12) * 1e-3, late_rms_m=jnp.sqrt(ms_late + 1e-12) * 1e-3, effort=effort,
+                sat=sat)
 
 
 def _ax(a):
     import jax.numpy as jnp
 
     return -1 if jnp.ndim(a) > 0 else None
+
+
+def _pooled_rms(ms_mm2):
+    """Pooled RMS (m) of per-scenario mean squares (mm²) over equally long windows."""
+    return float(math.sqrt(float(np.mean(ms_mm2)))) * 1e-3
 
 
 # ----------------------------------------------------------------------------------
@@ -270,13 +515,27 @@ def memory_limit_bytes(fraction=0.5):
     return int(fraction * avail)
 
 
+def _dt(s: TuneSettings, info):
+    """(dt, substeps): an integer number of physics steps per camera frame."""
+    from .follow import FRAME_RATE_HZ
+
+    want = float(s.dt_scale) * float(info.recommended_dt_s) if s.dt_s is None else float(s.dt_s)
+    substeps = max(1, int(round(1.0 / (FRAME_RATE_HZ * want))))
+    return 1.0 / (FRAME_RATE_HZ * substeps), substeps
+
+
 def _frames(s: TuneSettings, info):
     from .follow import FRAME_RATE_HZ
 
-    dt = info.recommended_dt_s if s.dt_s is None else float(s.dt_s)
-    substeps = max(1, int(round(1.0 / (FRAME_RATE_HZ * dt))))
-    n_frames = int(math.ceil(s.horizon_s * FRAME_RATE_HZ))
+    _, substeps = _dt(s, info)
+    n_frames = int(math.ceil(s.horizon_s * FRAME_RATE_HZ - 1e-9))
     return n_frames, substeps
+
+
+def _eval_frames(s: TuneSettings):
+    from .follow import FRAME_RATE_HZ
+
+    return int(math.ceil(max(s.validate_horizon_s, s.horizon_s) * FRAME_RATE_HZ - 1e-9))
 
 
 def check_settings(s: TuneSettings, info=None, gains=None):
@@ -291,13 +550,15 @@ def check_settings(s: TuneSettings, info=None, gains=None):
         raise ValueError(f"--steps must be ≥ 1; got {s.steps}")
     if int(s.heldout_chunks) < 1:
         raise ValueError(f"heldout_chunks must be ≥ 1; got {s.heldout_chunks}")
-    for nm in ("horizon_s", "lr", "log_box", "random_search_factor"):
+    for nm in ("horizon_s", "lr", "log_box", "random_search_factor", "validate_horizon_s", "dt_scale"):
         v = getattr(s, nm)
         if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
             raise ValueError(f"{nm} must be a finite number > 0; got {v!r}")
+    if s.validate_horizon_s < s.horizon_s:
+        raise ValueError(f"validate_horizon_s ({s.validate_horizon_s} s) must be ≥ horizon_s ({s.horizon_s} s)")
     if s.dt_s is not None and not (math.isfinite(s.dt_s) and s.dt_s > 0):
         raise ValueError(f"dt_s must be > 0; got {s.dt_s!r}")
-    for nm in ("w_settle", "w_effort", "w_sat", "disturbance_frac", "viscosity_spread"):
+    for nm in ("w_settle", "w_effort", "w_sat", "disturbance_frac", "viscosity_spread", "climb_margin_rad"):
         v = getattr(s, nm)
         if not (math.isfinite(v) and v >= 0):
             raise ValueError(f"{nm} must be a finite number ≥ 0; got {v!r}")
@@ -308,8 +569,16 @@ def check_settings(s: TuneSettings, info=None, gains=None):
     lo, hi = s.offset_range_m
     if not 0 <= lo <= hi:
         raise ValueError(f"offset_range_m must be 0 ≤ lo ≤ hi; got {s.offset_range_m}")
+    zlo, zhi = s.zeta_box
+    if not (math.isfinite(zlo) and math.isfinite(zhi) and 0 < zlo < zhi):
+        raise ValueError(f"zeta_box must be (ζ_min, ζ_max) with 0 < ζ_min < ζ_max; got {s.zeta_box}")
     if gains is not None:
         _check_initial_gains(gains)
+        for ax, kd, kt in ((1, gains.kd1_per_m2, gains.kt1_per_m), (2, gains.kd2_per_m2, gains.kt2_per_m)):
+            z = _zeta_of(float(kd), float(kt))
+            if not zlo < z < zhi:
+                raise ValueError(f"initial gains: damping ratio ζ{ax} = kt{ax}/(2√kd{ax}) = {z:.3g} is outside "
+                                 f"zeta_box ({zlo}, {zhi}); choose kt{ax} = 2ζ√kd{ax} inside it or widen zeta_box")
     if info is not None:
         n_frames, substeps = _frames(s, info)
         need = estimate_grad_bytes(n_frames, substeps, s.batch, s.checkpoint, s.grad_mode, len(theta_names(s)))
@@ -320,6 +589,12 @@ def check_settings(s: TuneSettings, info=None, gains=None):
                 f"({'checkpointed' if s.checkpoint else 'not checkpointed'}) needs ~{need / 2**30:.2f} GiB, above the "
                 f"limit {limit / 2**30:.2f} GiB ({s.memory_fraction:.0%} of available RAM): shorten --horizon-s or "
                 f"reduce --batch" + ("" if s.checkpoint else ", or enable checkpointing"))
+        # the evaluation keeps the whole logged trajectory (≈ 2 kB per frame·swimmer)
+        need_eval = BYTES_FIXED + _eval_frames(s) * s.batch * 2_000
+        if need_eval > limit:
+            raise ValueError(f"the evaluation of {s.batch} rollouts × {_eval_frames(s)} frames needs "
+                             f"~{need_eval / 2**30:.2f} GiB, above the limit {limit / 2**30:.2f} GiB: shorten "
+                             f"--validate-horizon-s or reduce --batch")
         return n_frames, substeps
     return None
 
@@ -328,9 +603,12 @@ def check_settings(s: TuneSettings, info=None, gains=None):
 # the tuner: two compiled functions (smooth gradient, true-controller evaluation)
 # ----------------------------------------------------------------------------------
 class Tuner:
-    """Compiled objective/gradient (smooth surrogate) and evaluation (true controller)
-    for one setting.  ``loss_and_grad(θ, scen)`` → (J, aux, ∇J); ``evaluate(Θ, scen)``
-    with Θ (P, N) one θ per scenario → dict of per-scenario arrays."""
+    """Compiled objective/gradient (smooth surrogate, ``horizon_s``) and evaluation (true
+    controller, ``validate_horizon_s``) for one setting.  ``loss_and_grad(θ, scen)`` →
+    (J, aux, ∇J); ``evaluate(Θ, scen)`` with Θ (P, N) one θ per scenario (or
+    ``evaluate_log_gains(Φ, scen)`` with log-gain vectors) → dict of per-scenario arrays:
+    mean squares |d|² in mm² over the training window (``ms_train``, ``ms_train_late``) and
+    over the whole evaluation (``ms``, ``ms_late``), ``rms_m``, ``late_rms_m``, saturation."""
 
     def __init__(self, path, fp0, s: TuneSettings, info):
         import jax
@@ -341,42 +619,46 @@ class Tuner:
         from .closed_loop import FollowConfig
 
         n_frames, substeps = check_settings(s, info)
-        dt = info.recommended_dt_s if s.dt_s is None else float(s.dt_s)
+        dt, _ = _dt(s, info)
         self.s, self.path, self.fp0 = s, path, fp0
         self.n_frames, self.substeps = n_frames, substeps
-        self.rcfg = RolloutConfig(dt_s=1.0 / (25.0 * substeps), substeps=substeps, n_frames=n_frames,
-                                  checkpoint=bool(s.checkpoint))
+        self.n_eval = _eval_frames(s)
+        self.rcfg = RolloutConfig(dt_s=dt, substeps=substeps, n_frames=n_frames, checkpoint=bool(s.checkpoint))
+        self.rcfg_eval = RolloutConfig(dt_s=dt, substeps=substeps, n_frames=self.n_eval)
         self.smooth_cfg = FollowConfig(synthesis=s.synthesis, smooth=True)
         self.true_cfg = FollowConfig(synthesis=s.synthesis, smooth=False)
-        del dt
+        self.climb = climb_bound(path, fp0, s)
         self._loss = jax.jit(self._loss_fn)
         opts = dict(compiler_options=COMPILER_OPTIONS)
+        # one forward-mode jvp with the tangent as a run-time argument (benchmarks; P calls
+        # give the gradient)
+        def jvp_fn(theta, e, state0, plant, key):
+            (J, aux), (dJ, _) = jax.jvp(lambda t: self._loss_fn(t, state0, plant, key), (theta,), (e,))
+            return J, aux, dJ
+
+        self._jvp = jax.jit(jvp_fn, **opts)
         if s.grad_mode == "reverse":
             self._vg = jax.jit(jax.value_and_grad(self._loss_fn, has_aux=True), **opts)
         else:
-            # one compiled jvp with the tangent as a run-time argument, called once per
-            # parameter: batching the tangents (jacfwd's vmap, or a lax.map over the basis in
-            # the same program) gave NaN tangents here while each single jvp is finite; the
-            # program stays the size of one jvp (compile time)
-            def jvp_fn(theta, e, state0, plant, key):
-                (J, aux), (dJ, _) = jax.jvp(lambda t: self._loss_fn(t, state0, plant, key), (theta,), (e,))
-                return J, aux, dJ
-
-            self._jvp = jax.jit(jvp_fn, **opts)
-
+            # all P tangents in one program (jacfwd's vmap over the basis): the primal is
+            # computed once, the tangent ops run on (P, N) arrays (2.3–3.4× faster than P
+            # separate jvps, docs/tuning.md).  It needs the NaN-free smooth coil-limit log of the loop
+            # (closed_loop: the jvp of the non-smooth log's max over the coil ratios was 0/0
+            # where XLA's recomputed ratios missed the max)
             def vg_fwd(theta, state0, plant, key):
-                theta = jnp.asarray(theta)
-                eye = jnp.eye(theta.shape[0], dtype=theta.dtype)
-                outs = [self._jvp(theta, eye[i], state0, plant, key) for i in range(theta.shape[0])]
-                return (outs[0][0], outs[0][1]), jnp.stack([o[2] for o in outs])
+                f = lambda t: self._loss_fn(t, state0, plant, key)  # noqa: E731
+                basis = jnp.eye(theta.shape[0], dtype=theta.dtype)
+                (J, aux), (dJ, _) = jax.vmap(lambda e: jax.jvp(f, (theta,), (e,)), out_axes=((None, None), 0))(basis)
+                return (J, aux), dJ
 
-            self._vg = vg_fwd
+            self._vg = jax.jit(vg_fwd, **opts)
         self._eval = jax.jit(self._eval_fn, **opts)
 
-    def _rollout(self, fp, scen_state0, plant, key, cfg, per_swimmer):
+    def _rollout(self, fp, scen_state0, plant, key, cfg, per_swimmer, rcfg=None):
         from .closed_loop import follow_rollout
 
-        return follow_rollout(plant, scen_state0, fp, self.path, self.rcfg, cfg, key=key, per_swimmer_params=per_swimmer)
+        return follow_rollout(plant, scen_state0, fp, self.path, self.rcfg if rcfg is None else rcfg, cfg, key=key,
+                              per_swimmer_params=per_swimmer)
 
     def _loss_fn(self, theta, state0, plant, key):
         fp = apply_theta(self.fp0, theta, self.s)
@@ -384,41 +666,55 @@ class Tuner:
         t = objective_terms(traj, self.path, fp, self.rcfg, self.s)
         return t["J"], t
 
-    def _eval_fn(self, Theta, state0, plant, key):
-        """True controller, one θ per scenario (Theta (P, N))."""
+    def _eval_fn(self, Phi, state0, plant, key):
+        """True controller, one log-gain vector per scenario (Phi (P, N)), validation horizon."""
         import jax
         import jax.numpy as jnp
 
         n = state0.position_m.shape[1]
         fpb = jax.tree_util.tree_map(lambda a: jnp.broadcast_to(jnp.asarray(a)[..., None], jnp.shape(a) + (n,)), self.fp0)
-        fp = apply_theta(fpb, Theta, self.s)
-        traj = self._rollout(fp, state0, plant, key, self.true_cfg, True)
-        t = objective_terms(traj, self.path, fp, self.rcfg, self.s)
+        fp = apply_log_gains(fpb, Phi, self.s)
+        traj = self._rollout(fp, state0, plant, key, self.true_cfg, True, self.rcfg_eval)
+        d2 = _true_d2_mm2(traj, self.path, fp)  # (T_eval, N)
+        nt, ne, sf = self.n_frames, self.n_eval, self.s.settle_frac
+        kt, ke = min(int(sf * nt), nt - 1), min(int(sf * ne), ne - 1)
         sat = jnp.mean(traj.log["coil_saturated"], axis=0)
-        return dict(rms_m=t["rms_m"], late_rms_m=t["late_rms_m"], sat_frac=sat,
-                    max_current_A=jnp.max(jnp.abs(traj.log["current_A"]), axis=(0, 1)))
+        return dict(ms_train=jnp.mean(d2[:nt], axis=0), ms_train_late=jnp.mean(d2[kt:nt], axis=0),
+                    ms=jnp.mean(d2, axis=0), ms_late=jnp.mean(d2[ke:], axis=0), sat_frac=sat,
+                    d_end_m=jnp.sqrt(d2[-1]) * 1e-3, max_current_A=jnp.max(jnp.abs(traj.log["current_A"]), axis=(0, 1)))
 
     def loss_and_grad(self, theta, scen: Scenarios):
-        (J, aux), g = self._vg(theta, scen.state0, scen.plant, scen.key)
+        import jax.numpy as jnp
+
+        (J, aux), g = self._vg(jnp.asarray(theta), scen.state0, scen.plant, scen.key)
         return J, aux, g
 
     def loss(self, theta, scen: Scenarios):
         return self._loss(theta, scen.state0, scen.plant, scen.key)
 
-    def evaluate(self, Theta, scen: Scenarios):
+    def evaluate_log_gains(self, Phi, scen: Scenarios):
         import jax.numpy as jnp
 
-        out = self._eval(jnp.asarray(Theta), scen.state0, scen.plant, scen.key)
-        return {k: np.asarray(v) for k, v in out.items()}
+        out = {k: np.asarray(v) for k, v in self._eval(jnp.asarray(Phi), scen.state0, scen.plant, scen.key).items()}
+        out["rms_m"] = np.sqrt(out["ms"]) * 1e-3
+        out["late_rms_m"] = np.sqrt(out["ms_late"]) * 1e-3
+        return out
+
+    def evaluate(self, Theta, scen: Scenarios):
+        return self.evaluate_log_gains(log_gains_from_theta(np.asarray(Theta, dtype=np.float64), self.s), scen)
 
     def evaluate_shared(self, theta, scen: Scenarios):
         n = scen.state0.position_m.shape[1]
         return self.evaluate(np.repeat(np.asarray(theta)[:, None], n, axis=1), scen)
 
+    def evaluate_shared_log_gains(self, phi, scen: Scenarios):
+        n = scen.state0.position_m.shape[1]
+        return self.evaluate_log_gains(np.repeat(np.asarray(phi)[:, None], n, axis=1), scen)
+
     def true_objective(self, ev):
-        """J of the true-controller evaluation (the distance terms; what random search ranks by)."""
-        s = self.s
-        return float(np.mean(ev["rms_m"]) * 1e3 + s.w_settle * np.mean(ev["late_rms_m"]) * 1e3)
+        """J's distance terms (mm, pooled) of a true-controller evaluation over the training
+        window (what random search ranks by)."""
+        return float(np.sqrt(np.mean(ev["ms_train"])) + self.s.w_settle * np.sqrt(np.mean(ev["ms_train_late"])))
 
 
 _TUNERS: dict = {}
@@ -436,26 +732,34 @@ def get_tuner(s: TuneSettings, gains=None, prepared=None) -> Tuner:
     return tuner
 
 
+def _pooled_rms_mm(aux):
+    return float(np.sqrt(np.mean(np.asarray(aux["rms_m"]) ** 2))) * 1e3
+
+
 def tune(tuner: Tuner, theta0, scen: Scenarios, progress=True):
-    """Adam on θ (log-gains) for ``tuner.s.steps`` steps; returns (θ_best, history)."""
+    """Adam on θ (T1), projected after every step on the boxes and the climb bound (T3)
+    (:func:`project_theta`), for ``tuner.s.steps`` steps; returns (θ_best, history), θ_best
+    the iterate with the lowest training objective."""
     import jax.numpy as jnp
     import optax
 
     s = tuner.s
     opt = optax.chain(optax.clip_by_global_norm(1.0), optax.adam(s.lr))
-    theta = jnp.asarray(theta0)
-    lo, hi = jnp.asarray(theta0) - s.log_box, jnp.asarray(theta0) + s.log_box
+    theta0 = np.asarray(theta0, dtype=np.float64)
+    theta = jnp.asarray(project_theta(theta0, theta0, s, tuner.climb))
     state = opt.init(theta)
     prev = theta
     hist = []
-    best = (math.inf, np.asarray(theta0))
+    best = (math.inf, np.asarray(theta))
     bar = _bar(s.steps, progress, "tune")
     for k in range(s.steps):
         t0 = time.perf_counter()
         J, aux, g = tuner.loss_and_grad(theta, scen)
         J = float(J)
-        hist.append(dict(step=k, J=J, rms_mm=float(np.mean(aux["rms_m"])) * 1e3, grad_norm=float(jnp.linalg.norm(g)),
-                         theta=[float(x) for x in theta], wall_s=time.perf_counter() - t0))
+        gs = gains_summary(log_gains_from_theta(np.asarray(theta), s), s, tuner.climb)
+        hist.append(dict(step=k, J=J, rms_mm=_pooled_rms_mm(aux), grad_norm=float(jnp.linalg.norm(g)),
+                         theta=[float(x) for x in theta], zeta=[gs["zeta1"], gs["zeta2"]],
+                         wn_per_m=[gs["wn1_per_m"], gs["wn2_per_m"]], wall_s=time.perf_counter() - t0))
         finite = math.isfinite(J) and bool(jnp.all(jnp.isfinite(g)))
         hist[-1]["finite"] = finite
         if math.isfinite(J) and J < best[0]:
@@ -463,7 +767,7 @@ def tune(tuner: Tuner, theta0, scen: Scenarios, progress=True):
         if finite:
             prev = theta
             upd, state = opt.update(g, state, theta)
-            theta = jnp.clip(optax.apply_updates(theta, upd), lo, hi)
+            theta = jnp.asarray(project_theta(np.asarray(optax.apply_updates(theta, upd)), theta0, s, tuner.climb))
         else:
             # a non-finite gradient (the surrogate's tangents can blow up at some gains):
             # back off half-way towards the previous iterate instead of sticking there
@@ -488,35 +792,73 @@ def _bar(total, progress, desc):
     return tqdm(total=total, desc=desc, leave=True)
 
 
-def random_search(tuner: Tuner, theta0, scen: Scenarios, n_candidates, seed, progress=True):
-    """Best of ``n_candidates`` log-uniform draws θ0 ± factor (gains only), true controller
-    on the training scenarios (n_candidates × batch rollouts)."""
+def random_search(tuner: Tuner, theta0, scen: Scenarios, n_candidates, seed, progress=True, ranked=False):
+    """Best of ``n_candidates`` draws in the same feasible set as Adam — log ωn uniform in
+    ±``random_search_factor``/2 around θ0 (kd ×/÷ e^factor), ζ uniform in ``zeta_box``,
+    log λ ±factor, then :func:`project_theta` — ranked by J's distance terms with the true
+    controller on the training scenarios (n_candidates × batch rollouts).  Returns (θ_best,
+    J_best), or with ``ranked`` the list of (J, θ) best first."""
     s = tuner.s
     rng = np.random.default_rng(seed)
-    best = (math.inf, np.asarray(theta0))
+    theta0 = np.asarray(theta0, dtype=np.float64)
+    found = []
     bar = _bar(n_candidates, progress, "random search")
     names = theta_names(s)
+    lo, hi = s.zeta_box
     for _ in range(n_candidates):
         th = np.array(theta0, dtype=float)
         for i, nm in enumerate(names):
-            if nm.startswith("log_"):
+            if nm.startswith("log_wn"):
+                th[i] += rng.uniform(-0.5 * s.random_search_factor, 0.5 * s.random_search_factor)
+            elif nm.startswith("zeta"):
+                z = rng.uniform(lo, hi)
+                th[i] = math.log(max(z - lo, 1e-12) / max(hi - z, 1e-12))
+            elif nm == "log_lam":
                 th[i] += rng.uniform(-s.random_search_factor, s.random_search_factor)
+        th = project_theta(th, theta0, s, tuner.climb)
         J = tuner.true_objective(tuner.evaluate_shared(th, scen))
-        if math.isfinite(J) and J < best[0]:
-            best = (J, th)
+        if math.isfinite(J):
+            found.append((J, th))
         if bar is not None:
-            bar.set_postfix(best_J=f"{best[0]:.4g}")
+            bar.set_postfix(best_J=f"{min([f[0] for f in found] or [math.inf]):.4g}")
             bar.update(1)
     if bar is not None:
         bar.close()
-    return best[1], best[0]
+    found.sort(key=lambda f: f[0])
+    if ranked:
+        return found
+    return (found[0][1], found[0][0]) if found else (project_theta(theta0, theta0, s, tuner.climb), math.inf)
 
 
-def _gains_from_theta(theta, s: TuneSettings, lam_default):
+def validate(tuner: Tuner, phi_start, candidates, scen_sets: dict, max_checks=None):
+    """Safety net: the first of ``candidates`` (log-gain vectors, best first) that is no worse
+    than ``phi_start`` with the true controller over ``validate_horizon_s`` — pooled RMS over
+    t ≥ settle_frac · T_val not above the start's on every scenario set of ``scen_sets``
+    (the training scenarios and the worst-case starts of :func:`make_stress_scenarios`).
+    Returns (φ, info); φ = ``phi_start`` when none passes."""
+    start = {k: _pooled_rms(tuner.evaluate_shared_log_gains(phi_start, sc)["ms_late"]) for k, sc in scen_sets.items()}
+    info = dict(start_late_rms_m=start, checked=[], accepted_index=None)
+    for i, phi in enumerate(candidates):
+        if max_checks is not None and i >= max_checks:
+            break
+        late = {}
+        ok = True
+        for k, sc in scen_sets.items():
+            late[k] = _pooled_rms(tuner.evaluate_shared_log_gains(phi, sc)["ms_late"])
+            if not (math.isfinite(late[k]) and late[k] <= start[k]):
+                ok = False
+                break
+        info["checked"].append(dict(index=i, late_rms_m=late, passed=ok))
+        if ok:
+            info["accepted_index"] = i
+            return np.asarray(phi), info
+    return np.asarray(phi_start), info
+
+
+def _gains_from_log_gains(phi, s: TuneSettings, lam_default):
     from .follow import Gains
 
-    names = theta_names(s)
-    ex = {n: float(theta[i]) for i, n in enumerate(names)}
+    ex = {n: float(phi[i]) for i, n in enumerate(log_gain_names(s))}
     lam = math.exp(ex["log_lam"]) if "log_lam" in ex else None
     return Gains(math.exp(ex["log_kd1"]), math.exp(ex["log_kt1"]), math.exp(ex["log_kd2"]), math.exp(ex["log_kt2"]),
                  lam_T_s_per_rad=lam if lam is not None else lam_default)
@@ -546,60 +888,100 @@ def setup(s: TuneSettings, gains=None):
 
 
 def run_tune(s: TuneSettings = DEFAULTS, out=None, gains=None, progress=True):
-    """The whole job: tune, random search with the same rollout budget, held-out evaluation
-    with the true controller; writes gains.json to ``out`` (if given).  Returns the record."""
+    """The whole job: tune, random search with the same rollout budget, validation of both
+    against the start (training scenarios, longer horizon), held-out evaluation with the true
+    controller; writes gains.json to ``out`` (if given).  Returns the record."""
     t_start = time.perf_counter()
     path, fp0, true_params, info = setup(s, gains)
-    theta0 = theta_from_params(fp0, s)
     tuner = get_tuner(s, gains, (path, fp0, info))
+    cb = tuner.climb
+    phi0 = log_gains_from_params(fp0, s)
+    theta_init = theta_from_log_gains(phi0, s)
+    theta0 = project_theta(theta_init, theta_init, s, cb)
     train = make_scenarios(path, fp0, true_params, info, s.batch, s.seed, s)
     t0 = time.perf_counter()
     theta_t, hist = tune(tuner, theta0, train, progress)
     t_tune = time.perf_counter() - t0
     t0 = time.perf_counter()
-    theta_r, J_r = random_search(tuner, theta0, train, s.steps, s.seed + 1, progress)
+    rs_ranked = random_search(tuner, theta0, train, s.steps, s.seed + 1, progress, ranked=True)
     t_rs = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    # validation: training scenarios + worst-case starts, longer horizon, true controller;
+    # each method keeps its best candidate (Adam: iterates by training J; random search:
+    # draws by true J) that is no worse than the start (up to VALIDATE_MAX_CHECKS each)
+    sets = {"training": train, "stress": make_stress_scenarios(path, fp0, true_params, info, s.batch, s.seed + 20_011, s)}
+    adam_ranked = sorted([(h["J"], np.asarray(h["theta"])) for h in hist if math.isfinite(h["J"])], key=lambda x: x[0])
+    phi_t, val_t = validate(tuner, phi0, [log_gains_from_theta(th, s) for _, th in adam_ranked], sets,
+                            VALIDATE_MAX_CHECKS)
+    phi_r, val_r = validate(tuner, phi0, [log_gains_from_theta(th, s) for _, th in rs_ranked], sets,
+                            VALIDATE_MAX_CHECKS)
+    theta_t = adam_ranked[val_t["accepted_index"]][1] if val_t["accepted_index"] is not None else theta_init
+    theta_r = rs_ranked[val_r["accepted_index"]][1] if val_r["accepted_index"] is not None else theta_init
+    val = dict(tuned=val_t, random_search=val_r)
+    t_val = time.perf_counter() - t0
     t0 = time.perf_counter()
     res = {"default": [], "tuned": [], "random_search": []}
     for c in range(s.heldout_chunks):
         held = make_scenarios(path, fp0, true_params, info, s.batch, s.seed + 10_007 + c, s)
-        for name, th in (("default", theta0), ("tuned", theta_t), ("random_search", theta_r)):
-            res[name].append(tuner.evaluate_shared(th, held))
+        for name, ph in (("default", phi0), ("tuned", phi_t), ("random_search", phi_r)):
+            res[name].append(tuner.evaluate_shared_log_gains(ph, held))
     t_held = time.perf_counter() - t0
 
-    def agg(name, key):
-        return float(np.mean(np.concatenate([e[key] for e in res[name]])))
+    def cat(name, key):
+        return np.concatenate([e[key] for e in res[name]])
 
-    lam_default = None if s.synthesis != "paper" and not _tune_lam(s) else float(fp0.lam_T_s_per_rad)
-    tuned_gains = _gains_from_theta(theta_t, s, None)
-    heldout = {
-        "default_rms_m": agg("default", "rms_m"), "tuned_rms_m": agg("tuned", "rms_m"),
-        "random_search_rms_m": agg("random_search", "rms_m"),
-        "default_late_rms_m": agg("default", "late_rms_m"), "tuned_late_rms_m": agg("tuned", "late_rms_m"),
-        "random_search_late_rms_m": agg("random_search", "late_rms_m"),
-        "default_saturated_frac": agg("default", "sat_frac"), "tuned_saturated_frac": agg("tuned", "sat_frac"),
-        "random_search_saturated_frac": agg("random_search", "sat_frac"),
+    heldout = {}
+    for name in res:
+        heldout[f"{name}_rms_m"] = _pooled_rms(cat(name, "ms"))
+        heldout[f"{name}_late_rms_m"] = _pooled_rms(cat(name, "ms_late"))
+        heldout[f"{name}_train_window_rms_m"] = _pooled_rms(cat(name, "ms_train"))
+        heldout[f"{name}_worst_late_rms_m"] = float(np.sqrt(np.max(cat(name, "ms_late")))) * 1e-3
+        heldout[f"{name}_saturated_frac"] = float(np.mean(cat(name, "sat_frac")))
+    T_val = tuner.n_eval / 25.0
+    heldout.update({
         "scenarios": s.batch * s.heldout_chunks, "seeds": [s.seed + 10_007 + c for c in range(s.heldout_chunks)],
-        "rollouts": s.steps * s.batch, "controller": "true (smooth=False)",
-        "rms_definition": "RMS over the run of the true distance sqrt(d_y^2 + d_z^2), mean over scenarios",
-    }
-    rs_gains = _gains_from_theta(theta_r, s, None)
+        "rollouts": s.steps * s.batch,
+        "validation_rollouts": {k: (1 + len(v["checked"])) * 2 * s.batch for k, v in val.items()},
+        "controller": "true (smooth=False)",
+        "horizon_s": T_val, "late_from_s": min(int(s.settle_frac * tuner.n_eval), tuner.n_eval - 1) / 25.0,
+        "train_window_s": s.horizon_s,
+        "rms_definition": "RMS of the true distance sqrt(d_y^2 + d_z^2), pooled over the held-out scenarios and the "
+                          f"frames of a {T_val:g} s run (late: t >= late_from_s; train_window: the first "
+                          f"{s.horizon_s:g} s; worst_late: the worst scenario's late RMS)",
+    })
+    lam_default = None if s.synthesis != "paper" and not _tune_lam(s) else float(fp0.lam_T_s_per_rad)
+    # a rejected result keeps the initial gains exactly (not exp(log(·)): the stall below the
+    # path is chaotic, a 1e-16 relative change can decide it)
+    g_init = _gains_from_log_gains(phi0, s, None)._replace(
+        **{k: float(getattr(fp0.law, k)) for k in ("kd1_per_m2", "kt1_per_m", "kd2_per_m2", "kt2_per_m")},
+        **({"lam_T_s_per_rad": float(fp0.lam_T_s_per_rad)} if _tune_lam(s) else {}))
+    tuned_gains = _gains_from_log_gains(phi_t, s, None) if val_t["accepted_index"] is not None else g_init
+    rs_gains = _gains_from_log_gains(phi_r, s, None) if val_r["accepted_index"] is not None else g_init
+    gk = ("kd1_per_m2", "kt1_per_m", "kd2_per_m2", "kt2_per_m")
     record = dict(
         heldout=heldout, seed=s.seed, preset=s.preset, reference_path=s.path, synthesis=s.synthesis,
-        model=s.model_file, parameters=list(theta_names(s)),
+        model=s.model_file, parameters=list(theta_names(s)), log_gain_parameters=list(log_gain_names(s)),
         theta_default=[float(x) for x in theta0], theta_tuned=[float(x) for x in theta_t],
-        default_gains={k: float(getattr(fp0.law, k)) for k in ("kd1_per_m2", "kt1_per_m", "kd2_per_m2", "kt2_per_m")},
-        random_search_gains={k: float(getattr(rs_gains, k)) for k in ("kd1_per_m2", "kt1_per_m", "kd2_per_m2", "kt2_per_m")},
+        theta_random_search=[float(x) for x in theta_r],
+        log_gains_default=[float(x) for x in phi0], log_gains_tuned=[float(x) for x in phi_t],
+        default_gains={k: float(getattr(fp0.law, k)) for k in gk},
+        random_search_gains={k: float(getattr(rs_gains, k)) for k in gk},
+        damping={"default": gains_summary(phi0, s, cb), "tuned": gains_summary(phi_t, s, cb),
+                 "random_search": gains_summary(phi_r, s, cb)},
+        climb_bound=None if cb is None else dict(cb._asdict(), start_projected=bool(theta0[2] < theta_init[2] - 1e-12)),
+        validation=dict(val, horizon_s=T_val, scenario_sets=list(sets)),
         settings={k: (list(v) if isinstance(v, tuple) else v) for k, v in s._asdict().items()},
         rollout=dict(n_frames=tuner.n_frames, substeps=tuner.substeps, dt_s=tuner.rcfg.dt_s,
-                     physics_steps=tuner.n_frames * tuner.substeps, checkpoint=tuner.rcfg.checkpoint),
+                     physics_steps=tuner.n_frames * tuner.substeps, checkpoint=tuner.rcfg.checkpoint,
+                     eval_frames=tuner.n_eval),
         history=hist,
-        wall_s=dict(tune=t_tune, random_search=t_rs, heldout=t_held, total=time.perf_counter() - t_start),
+        wall_s=dict(tune=t_tune, random_search=t_rs, validation=t_val, heldout=t_held,
+                    total=time.perf_counter() - t_start),
     )
     if s.tune_angles:
-        names = theta_names(s)
-        record["delta_theta_d_rad"] = float(theta_t[names.index("delta_theta_d_rad")])
-        record["delta_theta_i_rad"] = float(theta_t[names.index("delta_theta_i_rad")])
+        names = log_gain_names(s)
+        record["delta_theta_d_rad"] = float(phi_t[names.index("delta_theta_d_rad")])
+        record["delta_theta_i_rad"] = float(phi_t[names.index("delta_theta_i_rad")])
     if lam_default is not None and tuned_gains.lam_T_s_per_rad is None:
         tuned_gains = tuned_gains._replace(lam_T_s_per_rad=lam_default)
     record["gains"] = tuned_gains

@@ -11,11 +11,12 @@
 3. **tune** — tune the controller gains by gradient through batched closed-loop rollouts of the
    identified model;
 4. **follow** — follow the paper's three paths (line, helix, inclined sinusoid) on the TRUE
-   swimmer with the identified model (and the default gains: the tuned gains are evaluated on
-   the tuner's held-out scenarios, reported in the report; on the full-length paths from a
-   5 mm start they do not yet beat the defaults — see docs/tuning.md);
+   swimmer with the identified model and the TUNED gains (``gains_file`` = the tune stage's
+   gains.json; tuned on the line); the same runs with the default gains are repeated for
+   comparison (same seeds; the compiled rollouts are reused, so this costs seconds);
 5. write ``report.md`` with the identified parameters against the truth (± standard errors),
-   the tuned gains, the RMS table and the figures.
+   the tuned gains (with ωn, ζ), the held-out numbers of the tuner, the follow RMS table
+   (tuned and default gains) and the figures.
 """
 
 from __future__ import annotations
@@ -88,16 +89,30 @@ def run_demo(out="out/demo", seed=0, duration_s=60.0, progress=True, tune_steps=
     # 4. follow the three paths on the TRUE swimmer with the identified model and tuned gains
     t0 = time.perf_counter()
     plant_fn = lambda p: p._replace(mobility_ref=truth.mobility_ref)  # noqa: E731
-    rows = {}
+    rows, rows_default = {}, {}
     for name in F.PAPER_PATHS:
-        s, _ = F.run_follow(name, batch=2, seed=seed, out=os.path.join(out, f"follow_{name}"),
-                            model_file=model_path, gains_file=None, plant_params_fn=plant_fn)
-        rows[name] = s
+        s, arr = F.run_follow(name, batch=2, seed=seed, out=os.path.join(out, f"follow_{name}"),
+                              model_file=model_path, gains_file=gains_path if tuned else None,
+                              plant_params_fn=plant_fn)
+        rows[name] = dict(s, reached=_reached(arr, s))
+        if tuned:  # the same runs with the default gains, for the comparison in the report
+            s, arr = F.run_follow(name, batch=2, seed=seed, model_file=model_path, gains_file=None,
+                                  plant_params_fn=plant_fn, write=False)
+            rows_default[name] = dict(s, reached=_reached(arr, s))
     _stage("follow (3 paths)", t0)
 
-    report = _report(out, truth, fit, tuned, gains_path, rows, t_identify, t_tune, time.perf_counter() - t_all)
+    report = _report(out, truth, fit, tuned, gains_path, rows, rows_default, t_identify, t_tune,
+                     time.perf_counter() - t_all)
     print(f"[demo] wrote {report}")
-    return dict(fit=fit, follow=rows, report=report)
+    return dict(fit=fit, follow=rows, follow_default_gains=rows_default, report=report)
+
+
+def _reached(arr, summary):
+    """Swimmers whose true arc length reached the steady part (s ≥ STEADY_FROM · L)."""
+    from helixjax.control.follow import STEADY_FROM
+
+    q = np.asarray(arr["qtrue"])
+    return int(np.sum(q[:, 0, :].max(axis=0) >= STEADY_FROM * summary["path_length_m"]))
 
 
 def _tune(model_path, gains_path, seed, progress, steps):
@@ -116,7 +131,7 @@ def _fmt(v, s=None):
     return f"{v:.5g} ± {s:.2g}"
 
 
-def _report(out, truth, fit, tuned, gains_path, rows, t_identify, t_tune, t_total):
+def _report(out, truth, fit, tuned, gains_path, rows, rows_default, t_identify, t_tune, t_total):
     from helixjax.identify import truth_dict
 
     td = truth_dict(truth)
@@ -140,23 +155,56 @@ def _report(out, truth, fit, tuned, gains_path, rows, t_identify, t_tune, t_tota
     lines += ["## Controller gains", ""]
     if tuned:
         g = json.load(open(gains_path))
-        lines.append("| gain | tuned |")
-        lines.append("|---|---|")
-        for k in ("kd1_per_m2", "kt1_per_m", "kd2_per_m2", "kt2_per_m", "lam_T_s_per_rad"):
-            if k in g:
-                lines.append(f"| {k} | {g[k]:.4g} |")
-        if "heldout" in g:
-            lines += ["", f"Held-out evaluation: `{json.dumps(g['heldout'])}` (tune wall time {t_tune:.1f} s)."]
+        dmp = g.get("damping", {})
+        lines += [f"Tuned by `helixjax tune` on the `{g.get('reference_path', 'line')}` path with the identified "
+                  f"model (tune wall time {t_tune:.1f} s); `follow` below uses them (`gains_file` = `gains.json`).", "",
+                  "| gains | kd1 (1/m²) | kt1 (1/m) | kd2 (1/m²) | kt2 (1/m) | ωn1, ωn2 (1/m) | ζ1, ζ2 | climb ratio |",
+                  "|---|---|---|---|---|---|---|---|"]
+        for name in ("default", "tuned", "random_search"):
+            d = dmp.get(name)
+            if d:
+                lines.append(f"| {name.replace('_', ' ')} | {d['kd1_per_m2']:.4g} | {d['kt1_per_m']:.4g} | "
+                             f"{d['kd2_per_m2']:.4g} | {d['kt2_per_m']:.4g} | {d['wn1_per_m']:.0f}, {d['wn2_per_m']:.0f} | "
+                             f"{d['zeta1']:.2f}, {d['zeta2']:.2f} | {d.get('climb_ratio', float('nan')):.2f} |")
+        if "lam_T_s_per_rad" in g:
+            lines.append(f"\nλ (eq. 31) = {g['lam_T_s_per_rad']:.4g} T·s/rad.")
+        h = g.get("heldout")
+        if h:
+            lines += ["", f"Held-out evaluation ({h['scenarios']} scenarios of seeds {h['seeds']}, not used for tuning; "
+                      f"{h['controller']} controller, {h['horizon_s']:g} s runs; {h['rollouts']} rollouts for Adam and "
+                      f"for random search each; RMS pooled over scenarios and frames):", "",
+                      f"| gains | RMS \\|d\\| (mm) | RMS \\|d\\|, t ≥ {h['late_from_s']:g} s (mm) | "
+                      f"RMS \\|d\\|, first {h['train_window_s']:g} s (mm) | worst scenario, late (mm) |",
+                      "|---|---|---|---|---|"]
+            for name in ("default", "tuned", "random_search"):
+                lines.append(f"| {name.replace('_', ' ')} | {1e3 * h[f'{name}_rms_m']:.3f} | "
+                             f"{1e3 * h[f'{name}_late_rms_m']:.3f} | {1e3 * h[f'{name}_train_window_rms_m']:.3f} | "
+                             f"{1e3 * h[f'{name}_worst_late_rms_m']:.3f} |")
+        v = g.get("validation", {})
+        if v:
+            kept = {k: ("kept" if v[k].get("accepted_index") is not None else "rejected → initial gains")
+                    for k in ("tuned", "random_search") if k in v}
+            lines += ["", f"Validation against the initial gains (training scenarios + worst-case starts, "
+                      f"{v.get('horizon_s', float('nan')):g} s): {kept}."]
     else:
         lines.append("Default gains (critically damped, 4 mm length scale); the tuner is not installed.")
-    lines += ["", "## Path following on the true swimmer (identified model, steady part)", "",
-              "| path | RMS d_y (mm) | RMS d_z (mm) | SD d_y (mm) | SD d_z (mm) | RMS θde (rad) | RMS θie (rad) | measured RMS d_y (mm) | measured RMS d_z (mm) |",
-              "|---|---|---|---|---|---|---|---|---|"]
-    for name, s in rows.items():
-        lines.append(f"| {name} | {1e3 * s['rms_d_y_m']:.3f} | {1e3 * s['rms_d_z_m']:.3f} | {1e3 * s['sd_d_y_m']:.3f} | "
-                     f"{1e3 * s['sd_d_z_m']:.3f} | {s['rms_theta_de_rad']:.3f} | {s['rms_theta_ie_rad']:.3f} | "
-                     f"{1e3 * s['measured_rms_d_y_m']:.3f} | {1e3 * s['measured_rms_d_z_m']:.3f} |")
-    lines += ["", "## Figures", ""]
+    gains_label = "tuned gains" if tuned else "default gains"
+    lines += ["", f"## Path following on the true swimmer (identified model, {gains_label}, steady part)", "",
+              "| path | gains | RMS d_y (mm) | RMS d_z (mm) | RMS \\|d\\| (mm) | SD d_y (mm) | SD d_z (mm) | RMS θde (rad) | "
+              "RMS θie (rad) | measured RMS d_y (mm) | measured RMS d_z (mm) | swimmers in steady part |",
+              "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for name in rows:
+        for label, s in ((gains_label.split()[0], rows[name]), ("default", rows_default.get(name))):
+            if s is None:
+                continue
+            lines.append(f"| {name} | {label} | {1e3 * s['rms_d_y_m']:.3f} | {1e3 * s['rms_d_z_m']:.3f} | "
+                         f"{1e3 * float(np.hypot(s['rms_d_y_m'], s['rms_d_z_m'])):.3f} | {1e3 * s['sd_d_y_m']:.3f} | "
+                         f"{1e3 * s['sd_d_z_m']:.3f} | {s['rms_theta_de_rad']:.3f} | {s['rms_theta_ie_rad']:.3f} | "
+                         f"{1e3 * s['measured_rms_d_y_m']:.3f} | {1e3 * s['measured_rms_d_z_m']:.3f} | "
+                         f"{s['reached']}/{s['batch']} |")
+    lines += ["", "Steady part: arc length ≥ half the path and ≥ 2 mm before its end, true pose (Table 2 measures); "
+              "a swimmer that does not reach it (stalled below the path) is not in the RMS — the last column "
+              "counts them.", "", "## Figures", ""]
     for name in rows:
         lines.append(f"![{name}](follow_{name}/paths.png)")
     lines += ["", f"Total wall time {t_total:.0f} s."]
