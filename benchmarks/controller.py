@@ -28,7 +28,6 @@ def main():
     import jax
 
     jax.config.update("jax_enable_x64", True)
-    import jax.numpy as jnp
 
     from helixjax import presets
     from helixjax.control import follow as F

@@ -28,7 +28,6 @@ import sys
 import tempfile
 import time
 
-import numpy as np
 
 EXCITED = ("C11", "C13", "C33", "D11", "A11", "A22_A33")
 

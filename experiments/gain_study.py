@@ -36,7 +36,7 @@ def run_gain_study(out_dir, gains_file=None, preset="shm", kd_scales=(0.25, 1.0,
     import jax.numpy as jnp
 
     jax.config.update("jax_enable_x64", True)
-    from helixjax import paths, presets
+    from helixjax import presets
     from helixjax.rollout import RolloutConfig
 
     from helixjax.control.closed_loop import FollowConfig, follow_rollout, true_errors

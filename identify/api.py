@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import dataclasses
 import time
-from pathlib import Path
 
 import numpy as np
 import jax
@@ -23,8 +22,7 @@ from helixjax.swimmer import make_swimmer
 
 from . import fit as F
 from .compensation import compensation_angles
-from .parametrization import (PHYSICAL_NAMES, base_model, make_parametrization, mobility_from_theta,
-                              physical_values, theta_init)
+from .parametrization import base_model, make_parametrization, mobility_from_theta, physical_values, theta_init
 from .uncertainty import correlation, delta_method, identifiability_warnings, theta_covariance
 from .windows import build_windows, field_frequency_Hz
 
@@ -129,7 +127,7 @@ def check_follows_field(lg, M, mu_ref, *, name="log"):
     A, D, C = Mm[:3, :3], Mm[:3, 3:], Mm[3:, 3:]
     k = (D @ np.linalg.inv(C))[0, 0]
     Ap = A - D @ np.linalg.solve(C, D.T)
-    apar, aper = Ap[0, 0], 0.5 * (Ap[1, 1] + Ap[2, 2])
+    apar = Ap[0, 0]
     W = float(lg.meta["net_weight_N"])
     rate = float(np.median(np.diff(lg.t_s)))
     per = max(3, int(round(1.0 / rate)))
@@ -232,8 +230,7 @@ def fit_logs(logs, config: FitConfig = FitConfig()) -> FitResult:
     st, data, fw, n_out, iters = _fit_core(normal_fn, F.noise_jit, th, Z, data, config, bar)
     if bar is not None:
         bar.close()
-    ne = st.ne
-    res = _finish(par, base, spec, config, logs, knowns, st, data, fw, ne.Hgg, ne.Hgz, ne.Hzz, ne.W, ne.r, int(n_out))
+    res = _finish(par, base, spec, config, logs, knowns, st, data, fw, int(n_out))
     res.quality.update(iterations=iters, adam_steps=int(config.n_adam), wall_time_s=time.perf_counter() - t_wall)
     res.model.fit.update(iterations=iters, wall_time_s=res.quality["wall_time_s"])
     return res
@@ -257,14 +254,20 @@ def _physical_and_jacobian(par, theta, base, knowns):
     return names, np.asarray(v), np.asarray(G)
 
 
-def _finish(par, base, spec, config, logs, knowns, st, data, fw, Hgg, Hgz, Hzz, W, r, n_out):
-    S, _ = F.schur(np.asarray(Hgg), np.asarray(Hgz), np.asarray(Hzz), np)
+def _theta_information(par, spec, ne: F.NormalEq, fw):
+    """(S, s², Σ_θ, identified mask, eigenvalues) of one log's final normal equations: S the
+    Schur complement (nuisances eliminated), s² = ΣWr²/(n_r − n_θ − 6 n_windows)."""
+    S, _ = F.schur(np.asarray(ne.Hgg), np.asarray(ne.Hgz), np.asarray(ne.Hzz), np)
+    n_r = int(5 * np.asarray(fw).sum())
+    s2 = float(np.sum(np.asarray(ne.W) * np.asarray(ne.r) ** 2) / max(n_r - par.n - 6 * spec.n_windows, 1))
+    cov, ident, ev = theta_covariance(S, s2)
+    return S, s2, cov, ident, ev
+
+
+def _finish(par, base, spec, config, logs, knowns, st, data, fw, n_out):
+    _, s2, cov, ident, ev = _theta_information(par, spec, st.ne, fw)
     fw = np.asarray(fw)
-    r, W = np.asarray(r), np.asarray(W)
-    n_r = int(5 * fw.sum())
-    dof = max(n_r - par.n - 6 * spec.n_windows, 1)
-    s2 = float(np.sum(W * r * r) / dof)
-    cov, ident, ev = theta_covariance(np.asarray(S), s2)
+    r = np.asarray(st.ne.r)
     theta = np.asarray(st.theta)
     names, v, G = _physical_and_jacobian(par, theta, base, knowns)
     vals = dict(zip(names, (float(x) for x in v)))
@@ -323,11 +326,7 @@ def fit_windows_batch(datas, par, base, spec, th0, Z0, config: FitConfig = FitCo
     st, datas, fw, _, _ = _fit_core(normal_fn, F.noise_batch, th, Z, datas, config)
     out_std, Ss, ident = [], [], None
     for b in range(B):
-        ne = F.NormalEq(*(a[b] for a in st.ne))
-        S, _ = F.schur(ne.Hgg, ne.Hgz, ne.Hzz, np)
-        n_r = int(5 * np.asarray(fw[b]).sum())
-        s2 = float(np.sum(np.asarray(ne.W * ne.r * ne.r)) / max(n_r - par.n - 6 * spec.n_windows, 1))
-        cov, ident, _ = theta_covariance(np.asarray(S), s2)
+        S, _, cov, ident, _ = _theta_information(par, spec, F.NormalEq(*(a[b] for a in st.ne)), fw[b])
         out_std.append(np.sqrt(np.diag(cov)))
-        Ss.append(np.asarray(S))
+        Ss.append(S)
     return np.asarray(st.theta), np.asarray(out_std), ident, np.asarray(Ss)

@@ -29,7 +29,7 @@ import numpy as np
 import jax.numpy as jnp
 
 from helixjax.fields import FieldTable, field_at, field_table
-from helixjax.logs import Log, write_log
+from helixjax.logs import Log
 from helixjax.plant import PlantState
 from helixjax.presets import f_step_out_Hz, hold_inclination_rad, min_hold_frequency_Hz
 from helixjax.rollout import RolloutConfig, rollout
