@@ -34,6 +34,7 @@ def main(argv=None):
     import jax
 
     jax.config.update("jax_enable_x64", True)
+    from helixjax.compile_options import fast_compile_options
     from helixjax.control import tune as T
 
     base = T.DEFAULTS._replace(batch=a.batch, synthesis=a.synthesis,
@@ -41,7 +42,7 @@ def main(argv=None):
                                                                      validate_horizon_s=max(a.horizon_s, T.DEFAULTS.validate_horizon_s))),
                                **({} if a.dt_scale is None else dict(dt_scale=a.dt_scale)))
     out = dict(batch=a.batch, horizon_s=base.horizon_s, synthesis=a.synthesis, backend=jax.default_backend(),
-               compiler_options=T.COMPILER_OPTIONS)
+               compiler_options=fast_compile_options(T.COMPILER_OPTIONS))
     path, fp0, tp, info = T.setup(base)
     th0 = T.theta_from_params(fp0, base)
     scen = T.make_scenarios(path, fp0, tp, info, a.batch, 0, base)

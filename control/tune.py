@@ -94,7 +94,7 @@ __all__ = ["TuneSettings", "Scenarios", "make_scenarios", "make_stress_scenarios
            "log_gain_names", "log_gains_from_params", "log_gains_from_theta", "theta_from_log_gains",
            "apply_log_gains", "peak_slope_factor", "climb_limit_log_wn2", "ClimbBound", "climb_bound",
            "project_theta", "gains_summary", "objective_terms", "estimate_grad_bytes", "memory_limit_bytes", "check_settings",
-           "Tuner", "tune", "run_tune", "get_tuner", "random_search", "validate", "setup",
+           "Tuner", "tune", "run_tune", "get_tuner", "random_search", "validate", "start_late_rms", "setup",
            "tune_from_cli_defaults", "DEFAULTS"]
 
 DEG = math.pi / 180.0
@@ -139,7 +139,8 @@ class TuneSettings(NamedTuple):
 DEFAULTS = TuneSettings()
 
 # LLVM's expensive passes dominate the compile of the differentiated closed loop on CPU
-# (~25 % of it) without a measurable run-time benefit (benchmarks/tune_gradient.py)
+# (~25 % of it) without a measurable run-time benefit (benchmarks/tune_gradient.py); used
+# where the installed jaxlib accepts it (helixjax.compile_options.fast_compile_options)
 COMPILER_OPTIONS = {"xla_llvm_disable_expensive_passes": True}
 
 VALIDATE_MAX_CHECKS = 6  # candidates validated per method (best first) before falling back to the start
@@ -153,7 +154,7 @@ class Scenarios(NamedTuple):
     heading_rad: np.ndarray
 
 
-from .tune_params import (ClimbBound, check_initial_gains, tune_lam, zeta_of_gains,  # noqa: F401
+from .tune_params import (ClimbBound, zeta_logit, check_initial_gains, tune_lam, zeta_of_gains,  # noqa: F401
                           apply_log_gains, apply_theta, climb_bound, climb_limit_log_wn2, gains_summary,
                           log_gain_names, log_gains_from_params, log_gains_from_theta, peak_slope_factor,
                           project_theta, theta_from_log_gains, theta_from_params, theta_names)
@@ -432,7 +433,9 @@ class Tuner:
         self.true_cfg = FollowConfig(synthesis=s.synthesis, smooth=False)
         self.climb = climb_bound(path, fp0, s)
         self._loss = jax.jit(self._loss_fn)
-        opts = dict(compiler_options=COMPILER_OPTIONS)
+        from helixjax.compile_options import fast_compile_options
+
+        opts = dict(compiler_options=fast_compile_options(COMPILER_OPTIONS) or None)
         # one forward-mode jvp with the tangent as a run-time argument (benchmarks; P calls
         # give the gradient)
         def jvp_fn(theta, e, state0, plant, key):
@@ -614,8 +617,7 @@ def random_search(tuner: Tuner, theta0, scen: Scenarios, n_candidates, seed, pro
             if nm.startswith("log_wn"):
                 th[i] += rng.uniform(-0.5 * s.random_search_factor, 0.5 * s.random_search_factor)
             elif nm.startswith("zeta"):
-                z = rng.uniform(lo, hi)
-                th[i] = math.log(max(z - lo, 1e-12) / max(hi - z, 1e-12))
+                th[i] = zeta_logit(rng.uniform(lo, hi), s.zeta_box)
             elif nm == "log_lam":
                 th[i] += rng.uniform(-s.random_search_factor, s.random_search_factor)
         th = project_theta(th, theta0, s, tuner.climb)
@@ -633,13 +635,14 @@ def random_search(tuner: Tuner, theta0, scen: Scenarios, n_candidates, seed, pro
     return (found[0][1], found[0][0]) if found else (project_theta(theta0, theta0, s, tuner.climb), math.inf)
 
 
-def validate(tuner: Tuner, phi_start, candidates, scen_sets: dict, max_checks=None):
+def validate(tuner: Tuner, phi_start, candidates, scen_sets: dict, max_checks=None, start_late_rms_m=None):
     """Safety net: the first of ``candidates`` (log-gain vectors, best first) that is no worse
     than ``phi_start`` with the true controller over ``validate_horizon_s`` — pooled RMS over
     t ≥ settle_frac · T_val not above the start's on every scenario set of ``scen_sets``
     (the training scenarios and the worst-case starts of :func:`make_stress_scenarios`).
-    Returns (φ, info); φ = ``phi_start`` when none passes."""
-    start = {k: _pooled_rms(tuner.evaluate_shared_log_gains(phi_start, sc)["ms_late"]) for k, sc in scen_sets.items()}
+    Returns (φ, info); φ = ``phi_start`` when none passes.  ``start_late_rms_m`` — the start's
+    late RMS per scenario set when already known (:func:`start_late_rms`)."""
+    start = start_late_rms(tuner, phi_start, scen_sets) if start_late_rms_m is None else start_late_rms_m
     info = dict(start_late_rms_m=start, checked=[], accepted_index=None)
     for i, phi in enumerate(candidates):
         if max_checks is not None and i >= max_checks:
@@ -656,6 +659,11 @@ def validate(tuner: Tuner, phi_start, candidates, scen_sets: dict, max_checks=No
             info["accepted_index"] = i
             return np.asarray(phi), info
     return np.asarray(phi_start), info
+
+
+def start_late_rms(tuner: Tuner, phi_start, scen_sets: dict):
+    """Late pooled RMS (m) of the start gains on each scenario set (what :func:`validate` compares with)."""
+    return {k: _pooled_rms(tuner.evaluate_shared_log_gains(phi_start, sc)["ms_late"]) for k, sc in scen_sets.items()}
 
 
 def _gains_from_log_gains(phi, s: TuneSettings, lam_default):
@@ -714,10 +722,11 @@ def run_tune(s: TuneSettings = DEFAULTS, out=None, gains=None, progress=True):
     # draws by true J) that is no worse than the start (up to VALIDATE_MAX_CHECKS each)
     sets = {"training": train, "stress": make_stress_scenarios(path, fp0, true_params, info, s.batch, s.seed + 20_011, s)}
     adam_ranked = sorted([(h["J"], np.asarray(h["theta"])) for h in hist if math.isfinite(h["J"])], key=lambda x: x[0])
+    start = start_late_rms(tuner, phi0, sets)  # evaluated once for both methods
     phi_t, val_t = validate(tuner, phi0, [log_gains_from_theta(th, s) for _, th in adam_ranked], sets,
-                            VALIDATE_MAX_CHECKS)
+                            VALIDATE_MAX_CHECKS, start)
     phi_r, val_r = validate(tuner, phi0, [log_gains_from_theta(th, s) for _, th in rs_ranked], sets,
-                            VALIDATE_MAX_CHECKS)
+                            VALIDATE_MAX_CHECKS, start)
     theta_t = adam_ranked[val_t["accepted_index"]][1] if val_t["accepted_index"] is not None else theta_init
     theta_r = rs_ranked[val_r["accepted_index"]][1] if val_r["accepted_index"] is not None else theta_init
     val = dict(tuned=val_t, random_search=val_r)

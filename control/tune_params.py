@@ -22,7 +22,7 @@ if TYPE_CHECKING:  # annotations only (tune imports this module)
 __all__ = ["theta_names", "theta_from_params", "apply_theta", "log_gain_names", "log_gains_from_params",
            "log_gains_from_theta", "theta_from_log_gains", "apply_log_gains", "peak_slope_factor",
            "climb_limit_log_wn2", "ClimbBound", "climb_bound", "project_theta", "gains_summary",
-           "check_initial_gains", "tune_lam", "zeta_of_gains", "ZETA_LOGIT_MAX"]
+           "check_initial_gains", "tune_lam", "zeta_of_gains", "zeta_logit", "ZETA_LOGIT_MAX"]
 
 ZETA_LOGIT_MAX = 8.0  # |ζ̃| bound (σ' > 3e-4 there: the iterate can come back from a box edge)
 
@@ -57,6 +57,13 @@ def _zeta(u, box, xp):
     return lo + (hi - lo) / (1.0 + xp.exp(-u))
 
 
+def zeta_logit(z, box):
+    """ζ̃ with ζ = ζ_min + (ζ_max − ζ_min) σ(ζ̃) (the inverse of (T1)'s map; numpy scalar),
+    clamped 1e-12 inside the box edges."""
+    lo, hi = box
+    return math.log(max(z - lo, 1e-12) / max(hi - z, 1e-12))
+
+
 def log_gains_from_theta(theta, s: TuneSettings):
     """φ = (log kd1, log kt1, log kd2, log kt2, …) of θ by (T1); numpy or jax arrays, θ (P[, N])."""
     if isinstance(theta, np.ndarray):
@@ -85,7 +92,7 @@ def theta_from_log_gains(phi, s: TuneSettings):
             raise ValueError(f"initial gains: damping ratio ζ{ax} = kt{ax}/(2√kd{ax}) = {z:.3g} is outside zeta_box "
                              f"({lo}, {hi}) (kd{ax} = {kd:.4g} /m², kt{ax} = {kt:.4g} /m); choose kt{ax} = 2ζ√kd{ax} "
                              f"inside the box or widen zeta_box")
-        th += [0.5 * phi[ikd], math.log((z - lo) / (hi - z))]
+        th += [0.5 * phi[ikd], zeta_logit(z, s.zeta_box)]
     return np.asarray(th + list(phi[4:]), dtype=np.float64)
 
 

@@ -1,12 +1,14 @@
 """Compile time: XLA options for the large differentiated programs, persistent cache.
 
-On XLA:CPU the compile of a forward-mode Jacobian of a rollout (identification) is a
-large part of a cold run.  Two options shorten it without a measurable run-time cost
-(docs/identify.md, benchmarks/identify_fit.py):
+On XLA:CPU the compile of a differentiated rollout is a large part of a cold run.  Two
+options shorten it without a measurable run-time cost:
 
-* ``xla_cpu_use_fusion_emitters = False`` — the classic loop-fusion emitters instead of
-  the newer MLIR fusion emitters: −25 … −30 % compile time of the identification Jacobian;
-* ``xla_llvm_disable_expensive_passes = True`` — skips LLVM's costliest passes.
+* ``xla_cpu_use_fusion_emitters = False`` (:data:`FAST_COMPILE_OPTIONS`, the default of
+  :func:`jit_fast_compile`) — the classic loop-fusion emitters instead of the newer MLIR
+  fusion emitters: −25 … −30 % compile time of the identification Jacobian
+  (docs/identify.md, benchmarks/identify_fit.py);
+* ``xla_llvm_disable_expensive_passes = True`` — skips LLVM's costliest passes; the gain
+  tuner's choice (control/tune.py ``COMPILER_OPTIONS``, benchmarks/tune_gradient.py).
 
 The options are only used where this jaxlib knows them (checked once by compiling a
 trivial program): an unknown option is an error in XLA, so an older/newer jaxlib falls
