@@ -85,9 +85,6 @@ class LawOutput(NamedTuple):
     weight: jnp.ndarray  # 1 = pure chained law (25)–(29), 0 = pure fallback
 
 
-_num = scalar  # shared static check (helixjax.checks)
-
-
 def make_gains(
     kd1_per_m2,
     kt1_per_m,
@@ -115,26 +112,26 @@ def make_gains(
     vals = {}
     for nm, x in (("kd1_per_m2", kd1_per_m2), ("kt1_per_m", kt1_per_m),
                   ("kd2_per_m2", kd2_per_m2), ("kt2_per_m", kt2_per_m)):
-        vals[nm] = _num(f"{nm} (gain {nm[:3]})", x, positive=True)
+        vals[nm] = scalar(f"{nm} (gain {nm[:3]})", x, positive=True)
     if lookahead_m is None:
         lookahead_m = 1.0 / np.sqrt(vals["kd1_per_m2"])
     if fallback_gain_per_m is None:
         fallback_gain_per_m = vals["kt1_per_m"]
-    vals["delta_theta_d_rad"] = _num("delta_theta_d_rad", delta_theta_d_rad)
-    vals["delta_theta_i_rad"] = _num("delta_theta_i_rad", delta_theta_i_rad)
+    vals["delta_theta_d_rad"] = scalar("delta_theta_d_rad", delta_theta_d_rad)
+    vals["delta_theta_i_rad"] = scalar("delta_theta_i_rad", delta_theta_i_rad)
     for nm, x in (("omega_max_rad_s", omega_max_rad_s), ("lookahead_m", lookahead_m),
                   ("fallback_gain_per_m", fallback_gain_per_m), ("u1_smooth_m_s", u1_smooth_m_s)):
-        vals[nm] = _num(nm, x, positive=True)
-    ti = _num("theta_in_rad", theta_in_rad, positive=True)
-    to = _num("theta_out_rad", theta_out_rad, positive=True)
+        vals[nm] = scalar(nm, x, positive=True)
+    ti = scalar("theta_in_rad", theta_in_rad, positive=True)
+    to = scalar("theta_out_rad", theta_out_rad, positive=True)
     if not ti < to < np.pi / 2:
         raise ValueError(f"need 0 < theta_in_rad < theta_out_rad < pi/2, got {ti}, {to}")
-    dmin = _num("denom_min", denom_min, positive=True)
-    din = _num("denom_in", denom_in, positive=True)
+    dmin = scalar("denom_min", denom_min, positive=True)
+    din = scalar("denom_in", denom_in, positive=True)
     if not dmin < din <= 1.0:
         raise ValueError(f"need 0 < denom_min < denom_in <= 1, got {dmin}, {din}")
     vals.update(theta_in_rad=ti, theta_out_rad=to, denom_in=din, denom_min=dmin,
-                reg=_num("reg", reg, nonneg=True))
+                reg=scalar("reg", reg, nonneg=True))
     return LawParams(**{k: jnp.asarray(vals[k], dtype=jnp.result_type(float)) for k in LawParams._fields})
 
 

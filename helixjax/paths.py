@@ -140,9 +140,6 @@ def _unit(name, x):
     return a / n
 
 
-_scalar = scalar  # shared static check (helixjax.checks)
-
-
 def _arr(x):
     return jnp.asarray(x, dtype=jnp.result_type(float))
 
@@ -169,7 +166,7 @@ def line(start_m, direction, length_m):
     else:
         start = _arr(_vec3("start_m", start_m))
         d = _arr(_unit("direction", direction))
-        L = _arr(_scalar("length_m", length_m, positive=True))
+        L = _arr(scalar("length_m", length_m, positive=True))
     return Path("line", dict(start=start, direction=d, length=L, window=L))
 
 
@@ -202,10 +199,10 @@ def helix(center_m=(0.0, 0.0, 0.0), radius_m=None, pitch_m=None, turns=None, *,
                 raise ValueError(f"{nm} is required")
         R, P, N, ph = _arr(radius_m), _arr(pitch_m), _arr(turns), _arr(phase_rad)
     else:
-        R = _arr(_scalar("radius_m", radius_m, positive=True))
-        P = _arr(_scalar("pitch_m", pitch_m, nonneg=True))
-        N = _arr(_scalar("turns", turns, positive=True))
-        ph = _arr(_scalar("phase_rad", phase_rad))
+        R = _arr(scalar("radius_m", radius_m, positive=True))
+        P = _arr(scalar("pitch_m", pitch_m, nonneg=True))
+        N = _arr(scalar("turns", turns, positive=True))
+        ph = _arr(scalar("phase_rad", phase_rad))
     h = P / (2 * np.pi)
     ell = jnp.sqrt(R * R + h * h)
     L = N * 2 * np.pi * ell
@@ -232,10 +229,10 @@ def inclined_sinusoid(start_m, direction, amplitude_m, wavelength_m, length_m,
     length is :func:`length_m` (path)."""
     start = _vec3("start_m", start_m)
     d = _unit("direction", direction)
-    A = _scalar("amplitude_m", amplitude_m, nonneg=True)
-    lam = _scalar("wavelength_m", wavelength_m, positive=True)
-    X = _scalar("length_m", length_m, positive=True)
-    ph = _scalar("phase_rad", phase_rad)
+    A = scalar("amplitude_m", amplitude_m, nonneg=True)
+    lam = scalar("wavelength_m", wavelength_m, positive=True)
+    X = scalar("length_m", length_m, positive=True)
+    ph = scalar("phase_rad", phase_rad)
     if lateral is None:
         e = _horizontal_left_np(d)
     else:
