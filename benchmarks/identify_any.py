@@ -8,6 +8,12 @@ swimmer.  ``helixjax identify`` runs from its default (data-driven) start throug
 model.json, its ``fit.converged`` and the exit status are what is judged.  Pass: C11, C13, C33
 within 5 % and within 3 reported standard errors.
 
+Two further columns say what bounds C13: ``se/c11`` — its reported standard error over C11
+(the axis observes c13 only through the wobble, a cone of half-angle ~|c13|/c11 at the spin
+frequency: whatever the program, se(C13)/C11 ≈ σ_θ/√(frames), docs/identify.md), and
+``T5%`` — the log length (s) at which the standard error would be 2.5 % of |C13| (so that
+5 % is a 2σ bound), 60 s × (se/|C13| / 0.025)².
+
     python benchmarks/identify_any.py [--n 20] [--duration-s 60] [--seed0 1000] [--out out/identify_any]
 
 Prints one row per swimmer and a JSON summary as the last line.
@@ -44,7 +50,7 @@ def main():
     exe = os.path.join(os.path.dirname(sys.executable), "helixjax")
     rows = []
     print(f"{'#':>3} {'f_so':>5} {'lever':>6} {'c13/√':>7} {'μ':>5} | {'C11 err':>8} {'z':>5} | {'C13 err':>8} {'z':>5} | "
-          f"{'C33 err':>8} {'z':>5} | conv start pass  wall")
+          f"{'C33 err':>8} {'z':>5} | {'se/c11':>7} {'T5%':>6} | conv start pass  wall")
     for i in range(args.n):
         seed = args.seed0 + i
         rng = np.random.default_rng(seed)
@@ -79,12 +85,15 @@ def main():
             z = (vals[n] - t) / std[n] if std.get(n) else float("inf")
             row[n + "_rel"], row[n + "_z"] = e, z
             ok &= abs(e) <= 0.05 and abs(z) <= 3.0
+        se13 = std.get("C13") or float("nan")
         row.update(converged=bool(fit.get("converged")), start=fit.get("start"), passed=bool(ok and fit.get("converged")),
-                   delta_theta_i_rad=obj["delta_theta_i_rad"])
+                   delta_theta_i_rad=obj["delta_theta_i_rad"], C13_se_over_C11=se13 / tv["C11"],
+                   T_for_5pct_s=args.duration_s * (se13 / abs(tv["C13"]) / 0.025) ** 2)
         rows.append(row)
         print(f"{i:3d} {sw.f_so_Hz:5.2f} {sw.lever_arm_m * 1e3:+6.2f} {row['c13_norm']:+7.3f} {sw.viscosity_Pa_s:5.2f} | "
               f"{row['C11_rel']:+8.2%} {row['C11_z']:+5.2f} | {row['C13_rel']:+8.2%} {row['C13_z']:+5.2f} | "
-              f"{row['C33_rel']:+8.2%} {row['C33_z']:+5.2f} | {str(row['converged'])[0]:>4} "
+              f"{row['C33_rel']:+8.2%} {row['C33_z']:+5.2f} | {row['C13_se_over_C11']:7.1e} {row['T_for_5pct_s']:6.0f} | "
+              f"{str(row['converged'])[0]:>4} "
               f"{(row['start'] or '')[:12]:12s} {str(row['passed'])[0]:>4} {wall:5.1f}", flush=True)
     n_pass = sum(r["passed"] for r in rows)
     print(json.dumps(dict(n=len(rows), passed=n_pass, converged=sum(bool(r.get("converged")) for r in rows),

@@ -406,7 +406,7 @@ def fit_logs(logs, config: FitConfig = FitConfig()) -> FitResult:
             bar = tqdm(total=config.n_adam + config.max_iter + config.refine_iter, leave=False,
                        desc=f"identify start {si + 1}/{len(starts)}")
         normal_fn = lambda t, z, d, w: F.normal_jit(par, spec, t, z, d, base, w, k, kind)  # noqa: E731
-        st, data_f, fw, n_out, iters, reason = _fit_core(normal_fn, F.noise_jit, th, Z, data, config, bar)
+        st, data_f, fw, n_out, iters, reason = _fit_core(normal_fn, F.noise_host, th, Z, data, config, bar)
         if bar is not None:
             bar.close()
         sig_est = np.asarray(data_f.sigma)
@@ -432,19 +432,20 @@ def fit_logs(logs, config: FitConfig = FitConfig()) -> FitResult:
 _PHYS_CACHE = {}
 
 
-def _physical_and_jacobian(par, theta, base, knowns):
-    """(names, physical values (n,), G = ∂values/∂θ (n, n_θ)) in one compiled call (eager
-    jnp would compile every primitive separately: seconds in a fresh process)."""
+def _physical_and_jacobian(par, theta, base, knowns, with_mobility=False):
+    """(names, physical values (n,), G = ∂values/∂θ (n, n_θ)[, 6×6 mobility]) in one compiled
+    call (eager jnp would compile every primitive separately: seconds in a fresh process)."""
     names = []  # insertion order of physical_values (a returned dict would come back key-sorted)
     jax.eval_shape(lambda t: names.extend(physical_values(par, t, base, knowns)) or 0.0, jnp.asarray(theta))
     if par not in _PHYS_CACHE:
         def f(t, base, kn):
             vec = lambda u: jnp.stack(list(physical_values(par, u, base, kn).values()))  # noqa: E731
-            return vec(t), jax.jacfwd(vec)(t)
+            return vec(t), jax.jacfwd(vec)(t), mobility_from_theta(par, t, base)
 
         _PHYS_CACHE[par] = jax.jit(f)
-    v, G = _PHYS_CACHE[par](jnp.asarray(theta), base, tuple(jnp.asarray(float(k)) for k in knowns))
-    return names, np.asarray(v), np.asarray(G)
+    v, G, M = _PHYS_CACHE[par](jnp.asarray(theta), base, tuple(jnp.asarray(float(k)) for k in knowns))
+    out = (names, np.asarray(v), np.asarray(G))
+    return out + (np.asarray(M),) if with_mobility else out
 
 
 def _theta_information(par, spec, ne: F.NormalEq, fw):
@@ -477,7 +478,7 @@ def _finish(par, base, spec, config, logs, knowns, st, data, fw, n_out, verdict_
     fw = np.asarray(fw)
     r = np.asarray(st.ne.r)
     theta = np.asarray(st.theta)
-    names, v, G = _physical_and_jacobian(par, theta, base, knowns)
+    names, v, G, M = _physical_and_jacobian(par, theta, base, knowns, with_mobility=True)
     vals = dict(zip(names, (float(x) for x in v)))
     warnings = []
     if verdict_ is not None and not verdict_.converged:
@@ -509,8 +510,9 @@ def _finish(par, base, spec, config, logs, knowns, st, data, fw, n_out, verdict_
     warnings += identifiability_warnings([names[i] for i in head], [vals[names[i]] for i in head], std_arr[head],
                                          corr[np.ix_(head, head)], free=par.free)
     wmask = fw[None] * np.ones_like(r)
-    rp = r[:3] * float(data.sigma[0])
-    ra = r[3:] * float(data.sigma[1])
+    sig = np.asarray(data.sigma)  # host copy: indexing the device array compiles a slice per index
+    rp = r[:3] * float(sig[0])
+    ra = r[3:] * float(sig[1])
     converged = True if verdict_ is None else bool(verdict_.converged)
     quality = dict(
         converged=converged, stop=None if verdict_ is None else verdict_.stop,
@@ -518,12 +520,11 @@ def _finish(par, base, spec, config, logs, knowns, st, data, fw, n_out, verdict_
         rms_angle_rad=float(np.sqrt(np.sum(ra**2 * wmask[3:]) / max(wmask[3:].sum(), 1))),
         residual_variance=s2, final_loss=float(st.cost), n_windows=spec.n_windows, n_logs=len(logs),
         n_frames_used=int(fw.sum()), outliers_flagged=int(n_out), window_s=config.window_s, dt_s=spec.dt_s,
-        sigma_position_m=float(data.sigma[0]), sigma_angle_rad=float(data.sigma[1]), loss=config.loss,
+        sigma_position_m=float(sig[0]), sigma_angle_rad=float(sig[1]), loss=config.loss,
         robust_k=config.robust_k, information_eigenvalues=[float(e) for e in ev],
         operating_B0_T=B0, min_hold_frequency_Hz=None if comp is None else comp["min_hold_frequency_Hz"],
         step_out_Hz=None if comp is None else comp["step_out_Hz"],
         held_at_initial=["C22"], parametrization="cholesky-6x6 (identify/parametrization.py)")
-    M = np.asarray(mobility_from_theta(par, jnp.asarray(theta), base))
     M = 0.5 * (M + M.T)
     mom = vals.get("magnetic_moment_A_m2", knowns[1])
     excited = [n for n in names if std[n] is not None]

@@ -39,6 +39,7 @@ from helixjax.rollout import RolloutConfig, rollout
 from helixjax.rotations import angles_from_axis, quat_from_angles, rotate
 from helixjax.swimmer import make_swimmer
 
+from .fit import FIT_COMPILE_OPTIONS
 from .parametrization import known_factors, mobility_from_theta
 
 __all__ = ["compensation_angles", "steady_state_angles", "compensation_or_null", "hold_limits"]
@@ -134,7 +135,7 @@ def _steady_fn(par, freq_Hz, dt_max_s, settle_s):
             out = jax.vmap(one, in_axes=(0, None, None, None, None, None, None))(pts, th_axis, base, B0, mu, m, W)
             return out, th
 
-        _CACHE[key] = jit_fast_compile(many)
+        _CACHE[key] = jit_fast_compile(many, FIT_COMPILE_OPTIONS)
     return _CACHE[key]
 
 

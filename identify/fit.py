@@ -4,10 +4,15 @@ Unknowns: θ (global, :mod:`.parametrization`) and Z (6 per window, :mod:`.windo
 Both stages minimise the robust loss L(θ, Z) = Σ ρ(r) (+ roll prior) of :mod:`.loss`.
 
 One compiled program does the heavy work: :func:`normal_equations` — the residuals r, the
-loss L, its gradient g = Jᵀ W r and the Gauss–Newton matrix H = Jᵀ W J at (θ, Z), from
-one forward-mode pass (``jax.jvp`` vmapped over n_θ + 6 tangents: the windows are
-independent, so a tangent that moves Z_c of every window at once gives each window's own
-∂r/∂Z_c).  W = ρ′(r)/r are the IRLS weights, so g is the exact gradient of L.
+loss L, its gradient g = Jᵀ W r and the Gauss–Newton matrix H = Jᵀ W J at (θ, Z).  The
+Jacobian J is taken by central differences (:func:`jacobian_central`, step h = 1e-5 in the
+O(1) scaled coordinates): the 2(n_θ + 6) + 1 primal rollouts run as one vmapped program —
+the windows are independent, so a step that moves Z_c of every window at once gives each
+window's own ∂r/∂Z_c.  It agrees with the forward-mode Jacobian (:func:`jacobian`,
+``jax.jvp`` vmapped over the same n_θ + 6 tangents) to ~1e-9 relative (test), and on XLA:CPU
+it compiles ~2× and runs ~3× faster (the vmapped jvp of the component-wise rollout is a
+3.5× larger program: benchmarks/identify_fit.py, docs/identify.md).  W = ρ′(r)/r are the
+IRLS weights, so g is the gradient of L (to the Jacobian's accuracy).
 
 * Adam (optax) for ``n_adam`` steps on (θ, Z) with that gradient — a first-order warm-up;
   the best point seen is kept.
@@ -43,12 +48,12 @@ import jax
 import jax.numpy as jnp
 import optax
 
-from helixjax.compile_options import jit_fast_compile
+from helixjax.compile_options import FAST_COMPILE_OPTIONS, jit_fast_compile
 
 from .loss import N_NUISANCE, ROLL_PRIOR_RAD, residuals, robust_rho, robust_weight, total_loss
 
-__all__ = ["NormalEq", "LMState", "normal_equations", "schur", "lm_solve", "lm_solve_host", "lm_accept", "lm_iterate",
-           "adam_warmup", "bound_step", "noise_and_outliers", "normal_jit", "normal_batch", "cost_jit", "lm_state", "to_host"]
+__all__ = ["NormalEq", "LMState", "jacobian", "jacobian_central", "FD_STEP", "normal_equations", "schur", "lm_solve",
+           "lm_solve_host", "lm_accept", "lm_iterate", "adam_warmup", "bound_step", "noise_and_outliers", "noise_host", "normal_jit", "normal_batch", "FIT_COMPILE_OPTIONS", "cost_jit", "lm_state", "to_host"]
 
 
 class NormalEq(NamedTuple):
@@ -85,9 +90,29 @@ def jacobian(par, spec, theta, Z, data, base):
     return r, rr, dr[:ng], dr[ng:]
 
 
-def normal_equations(par, spec, theta, Z, data, base, frame_w, k, kind) -> NormalEq:
-    """H = JᵀWJ in blocks, g = JᵀWr and L at (θ, Z) from one forward-mode pass."""
-    r, rr, Jg, Jz = jacobian(par, spec, theta, Z, data, base)
+FD_STEP = 1e-5  # central-difference step in the scaled coordinates (θ and Z are O(1))
+
+
+def jacobian_central(par, spec, theta, Z, data, base, h=FD_STEP):
+    """:func:`jacobian` by central differences: r, roll prior, J_θ (n_θ, 5, J, N), J_Z (6, 5, J, N).
+
+    One vmapped primal program over 2(n_θ + 6) + 1 points (the centre, ±h along each θ
+    coordinate, ±h along each nuisance component Z_c of every window at once).  Error
+    O(h²) + O(ε|r|/h): ~1e-9 relative at h = 1e-5 in float64."""
+    ng = par.n
+    K = ng + N_NUISANCE
+    E = jnp.eye(K)
+    steps = jnp.concatenate([jnp.zeros((1, K)), h * E, -h * E])  # (2K + 1, K)
+    f = lambda d: residuals(par, spec, theta + d[:ng], Z + d[ng:, None], data, base)  # noqa: E731
+    r, rr = jax.vmap(f)(steps)
+    d = (r[1:K + 1] - r[K + 1:]) / (2.0 * h)
+    return r[0], rr[0], d[:ng], d[ng:]
+
+
+def normal_equations(par, spec, theta, Z, data, base, frame_w, k, kind, jac="central") -> NormalEq:
+    """H = JᵀWJ in blocks, g = JᵀWr and L at (θ, Z); ``jac`` 'central' (:func:`jacobian_central`,
+    the fit's) or 'forward' (:func:`jacobian`, forward-mode autodiff)."""
+    r, rr, Jg, Jz = (jacobian_central if jac == "central" else jacobian)(par, spec, theta, Z, data, base)
     W = robust_weight(r, k, kind) * frame_w[None]
     JgW = Jg * W[None]
     JzW = Jz * W[None]
@@ -226,33 +251,47 @@ def adam_warmup(theta, Z, ne: NormalEq, normal, *, n_steps, lr, callback=None):
     return best
 
 
-def noise_and_outliers(r, Z, mask, sigma, outlier_sigma, estimate_noise):
+def noise_and_outliers(r, Z, mask, sigma, outlier_sigma, estimate_noise, xp=jnp):
     """New σ (2,), Z rescaled to it, frame weights (J, N) with outliers set to 0, n outliers.
 
-    ``r`` — the scaled residuals (5, J, N) of the normal equations at the current point."""
+    ``r`` — the scaled residuals (5, J, N) of the normal equations at the current point.
+    Array-namespace generic: ``xp`` jax.numpy (jit/vmap, the batched fit) or numpy
+    (:func:`noise_host`, the single fit: nothing to compile)."""
     m = mask
-    n = jnp.maximum(jnp.sum(m), 1.0)
+    n = xp.maximum(xp.sum(m), 1.0)
 
     def mad(x, cnt):  # median |x| over valid entries (masked entries set to +inf)
-        a = jnp.where(m[None] > 0, jnp.abs(x), jnp.inf).ravel()
-        s = jnp.sort(a)
-        return s[jnp.clip(jnp.floor(0.5 * cnt).astype(jnp.int32), 0, a.size - 1)]
+        a = xp.where(m[None] > 0, xp.abs(x), xp.inf).ravel()
+        s = xp.sort(a)
+        return s[xp.clip(xp.floor(0.5 * cnt).astype(xp.int32), 0, a.size - 1)]
 
     sp = 1.4826 * mad(r[:3], 3 * n) * sigma[0]
     sa = 1.4826 * mad(r[3:], 2 * n) * sigma[1]
-    sig = jnp.where(estimate_noise, jnp.stack([sp, sa]), sigma)
-    sig = jnp.where(jnp.isfinite(sig) & (sig > 0), sig, sigma)
+    sig = xp.where(estimate_noise, xp.stack([sp, sa]), sigma)
+    sig = xp.where(xp.isfinite(sig) & (sig > 0), sig, sigma)
     scale = sigma / sig
-    rs = jnp.concatenate([r[:3] * scale[0], r[3:] * scale[1]])
-    out = (jnp.max(jnp.abs(rs), axis=0) > outlier_sigma) & (m > 0)
+    rs = xp.concatenate([r[:3] * scale[0], r[3:] * scale[1]])
+    out = (xp.max(xp.abs(rs), axis=0) > outlier_sigma) & (m > 0)
     # more than 10 % "outliers" means the model is not there yet, not that the tracker failed: flag none
-    out = out & (jnp.sum(out) <= 0.1 * n)
-    Zn = jnp.concatenate([Z[0:3] * scale[0], Z[3:5] * scale[1], Z[5:6]])
-    return sig, Zn, jnp.where(out, 0.0, 1.0) * m, jnp.sum(out)
+    out = out & (xp.sum(out) <= 0.1 * n)
+    Zn = xp.concatenate([Z[0:3] * scale[0], Z[3:5] * scale[1], Z[5:6]])
+    return sig, Zn, xp.where(out, 0.0, 1.0) * m, xp.sum(out)
 
+
+def noise_host(r, Z, mask, sigma, outlier_sigma, estimate_noise):
+    """:func:`noise_and_outliers` in numpy on host copies (one log)."""
+    r, Z, mask, sigma = (np.asarray(a) for a in (r, Z, mask, sigma))
+    return noise_and_outliers(r, Z, mask, sigma, outlier_sigma, estimate_noise, xp=np)
+
+
+# XLA:CPU options of the fit's compiled programs: the fast-compile set of the core plus LLVM
+# optimisation level 1 instead of 2 — the normal-equations program compiles ~1/3 faster at the
+# same run time (level 0 would run it 4× slower): benchmarks/identify_fit.py, docs/identify.md
+FIT_COMPILE_OPTIONS = {**FAST_COMPILE_OPTIONS, "xla_backend_optimization_level": 1}
 
 # jit-compiled entry points (static: parametrisation, window layout, loss settings)
-normal_jit = jit_fast_compile(normal_equations, static_argnums=(0, 1, 7, 8))
+normal_jit = jit_fast_compile(normal_equations, FIT_COMPILE_OPTIONS, static_argnums=(0, 1, 7, 8),
+                              static_argnames=("jac",))
 normal_batch = jit_fast_compile(jax.vmap(normal_equations, in_axes=(None, None, 0, 0, 0, None, 0, None, None)),
                                 static_argnums=(0, 1, 7, 8))
 noise_jit = jax.jit(noise_and_outliers, static_argnums=(4, 5))

@@ -10,6 +10,7 @@ import time
 
 import numpy as np
 import pytest
+import jax
 import jax.numpy as jnp
 
 from helixjax.cli import main
@@ -138,7 +139,8 @@ def test_batched_fit_equals_single_fits(truth, program10):
 
 
 def test_gradient_matches_finite_differences(truth, program10):
-    """∇L = Jᵀ W r from the forward-mode Jacobian (what LM uses) against central differences of L."""
+    """∇L = Jᵀ W r (what LM uses) against central differences of L; the fit's central-difference
+    Jacobian against the forward-mode (autodiff) one."""
     p, info, M = truth
     lg = simulate_log(p, program10, duration_s=10.0, rate_Hz=30.0, seed=7)
     logs, par, base, data, spec, th, Z, _ = prepare([lg], FitConfig())
@@ -160,6 +162,17 @@ def test_gradient_matches_finite_differences(truth, program10):
         fd = (F.cost_jit(par, spec, 3.0, "huber", th, Z + e, data, base, fw)
               - F.cost_jit(par, spec, 3.0, "huber", th, Z - e, data, base, fw)) / (2 * h)
         assert float(jnp.abs(gz[c, 0] - fd)) <= 1e-5 * max(1.0, float(jnp.abs(fd))), (c, gz[c, 0], fd)
+    # the Jacobian itself: central differences (the fit's) = forward-mode jvp, each coordinate's
+    # column to 1e-7 of its largest entry (FD error O(h²) + O(ε|r|/h) at h = 1e-5)
+    jc = jax.jit(lambda t, z: F.jacobian_central(par, spec, t, z, data, base))(th, Z)
+    jf = jax.jit(lambda t, z: F.jacobian(par, spec, t, z, data, base))(th, Z)
+    np.testing.assert_allclose(np.asarray(jc[0]), np.asarray(jf[0]), rtol=0, atol=1e-9 * float(np.abs(jf[0]).max()))
+    for a, b in ((jc[2], jf[2]), (jc[3], jf[3])):
+        a, b = np.asarray(a), np.asarray(b)
+        scale = np.abs(b).reshape(b.shape[0], -1).max(axis=1)
+        assert np.all(scale > 0)
+        err = np.abs(a - b).reshape(b.shape[0], -1).max(axis=1) / scale
+        assert err.max() < 1e-7, err
 
 
 def test_hand_written_log_is_read_and_fitted(truth, program10, tmp_path):
