@@ -14,7 +14,6 @@ import time
 from typing import NamedTuple
 
 import numpy as np
-import jax
 import jax.numpy as jnp
 
 from helixjax.logs import Log, read_log
@@ -26,7 +25,8 @@ from . import fit as F
 from .compensation import compensation_or_null
 from .convergence import verdict
 from .initial import initial_models
-from .parametrization import (HEADLINE_NAMES, base_model, make_parametrization, mobility_from_theta, physical_values,
+from .parametrization import (HEADLINE_NAMES, BaseModel, base_model, make_parametrization, mobility_from_theta,
+                              physical_values,
                               theta_init)
 from .uncertainty import correlation, delta_method, identifiability_warnings, theta_covariance
 from .windows import build_windows, field_frequency_Hz
@@ -429,23 +429,27 @@ def fit_logs(logs, config: FitConfig = FitConfig()) -> FitResult:
     return res
 
 
-_PHYS_CACHE = {}
+PHYS_FD_STEP = 1e-6  # central-difference step of G = ∂values/∂θ (θ is O(1); the map is smooth)
 
 
 def _physical_and_jacobian(par, theta, base, knowns, with_mobility=False):
-    """(names, physical values (n,), G = ∂values/∂θ (n, n_θ)[, 6×6 mobility]) in one compiled
-    call (eager jnp would compile every primitive separately: seconds in a fresh process)."""
-    names = []  # insertion order of physical_values (a returned dict would come back key-sorted)
-    jax.eval_shape(lambda t: names.extend(physical_values(par, t, base, knowns)) or 0.0, jnp.asarray(theta))
-    if par not in _PHYS_CACHE:
-        def f(t, base, kn):
-            vec = lambda u: jnp.stack(list(physical_values(par, u, base, kn).values()))  # noqa: E731
-            return vec(t), jax.jacfwd(vec)(t), mobility_from_theta(par, t, base)
+    """(names, physical values (n,), G = ∂values/∂θ (n, n_θ)[, 6×6 mobility]) on the host:
+    numpy evaluations of :func:`physical_values` (a few 6×6 products each), G by central
+    differences (error ~1e-10 relative) — a compiled jacfwd of this small map cost ~1.3 s of
+    compile in every fresh process."""
+    bnp = BaseModel(*(np.asarray(a, dtype=float) for a in base))
+    kn = tuple(float(k) for k in knowns)
+    th = np.asarray(theta, dtype=float)
 
-        _PHYS_CACHE[par] = jax.jit(f)
-    v, G, M = _PHYS_CACHE[par](jnp.asarray(theta), base, tuple(jnp.asarray(float(k)) for k in knowns))
-    out = (names, np.asarray(v), np.asarray(G))
-    return out + (np.asarray(M),) if with_mobility else out
+    def vec(t):
+        return np.array([float(x) for x in physical_values(par, t, bnp, kn, xp=np).values()])
+
+    names = list(physical_values(par, th, bnp, kn, xp=np))
+    v = vec(th)
+    h = PHYS_FD_STEP
+    G = np.stack([(vec(th + h * e) - vec(th - h * e)) / (2 * h) for e in np.eye(th.size)], axis=1)
+    out = (names, v, G)
+    return out + (mobility_from_theta(par, th, bnp, xp=np),) if with_mobility else out
 
 
 def _theta_information(par, spec, ne: F.NormalEq, fw):

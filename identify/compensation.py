@@ -153,7 +153,7 @@ def hold_limits(par, theta, base, knowns, B0_T):
                              net_weight_N=W * c, validate=False)
             return min_hold_frequency_Hz(p), f_step_out_Hz(p, B0)
 
-        _HOLD_CACHE[par] = jax.jit(f)
+        _HOLD_CACHE[par] = jit_fast_compile(f, FIT_COMPILE_OPTIONS)
     mu, m, W = knowns
     fmin, fso = _HOLD_CACHE[par](jnp.asarray(theta), base, *(jnp.asarray(float(x)) for x in (mu, m, W, B0_T)))
     return float(fmin), float(fso)

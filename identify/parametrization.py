@@ -114,25 +114,35 @@ def theta_init(par: Parametrization, base: BaseModel) -> np.ndarray:
     return np.zeros(par.n)
 
 
-def _factor(par: Parametrization, theta, base: BaseModel):
-    L0 = base.L0
-    n_e = len(par.entries)
-    ii = np.array([e[0] for e in par.entries])
-    jj = np.array([e[1] for e in par.entries])
-    off, dg = np.flatnonzero(ii != jj), np.flatnonzero(ii == jj)
-    add = jnp.zeros((6, 6)).at[ii[off], jj[off]].set(theta[off])
-    logd = jnp.zeros(6).at[ii[dg]].set(theta[dg])
-    L = jnp.tril(L0) + add
-    return L * jnp.where(jnp.eye(6) > 0, jnp.exp(logd)[:, None], 1.0)
+def _selection(par: Parametrization):
+    """Constant (36, n_θ) and (6, n_θ) matrices placing θ's off-diagonal entries and log-diagonal
+    scales in L (a product with a constant: the same code for jax.numpy and numpy)."""
+    off, dg = np.zeros((36, par.n)), np.zeros((6, par.n))
+    for k, (i, j) in enumerate(par.entries):
+        if i == j:
+            dg[i, k] = 1.0
+        else:
+            off[6 * i + j, k] = 1.0
+    return off, dg
 
 
-def mobility_from_theta(par: Parametrization, theta, base: BaseModel):
-    """6×6 mobility [[A, D], [Dᵀ, C]] at μ_ref, body order (jit/grad-safe, SPD for any θ)."""
-    L = _factor(par, theta, base)
+def _factor(par: Parametrization, theta, base: BaseModel, xp=jnp):
+    off, dg = _selection(par)
+    add = (xp.asarray(off) @ theta).reshape(6, 6)
+    logd = xp.asarray(dg) @ theta
+    L = xp.tril(xp.asarray(base.L0)) + add
+    return L * xp.where(np.eye(6) > 0, xp.exp(logd)[:, None], 1.0)
+
+
+def mobility_from_theta(par: Parametrization, theta, base: BaseModel, xp=jnp):
+    """6×6 mobility [[A, D], [Dᵀ, C]] at μ_ref, body order (jit/grad-safe, SPD for any θ).
+    ``xp`` — the array namespace (jax.numpy; numpy for host evaluations)."""
+    L = _factor(par, theta, base, xp)
     Np = L @ L.T
     inv = np.argsort(PERM)
     N = Np[inv][:, inv]
-    return N * base.scale[:, None] * base.scale[None, :]
+    scale = xp.asarray(base.scale)
+    return N * scale[:, None] * scale[None, :]
 
 
 def tracked_offset_m(par: Parametrization, theta, base: BaseModel):
@@ -146,9 +156,9 @@ def _get(par, theta, name, default):
     return theta[par.index(name)] if name in par.names else default
 
 
-def known_factors(par: Parametrization, theta):
+def known_factors(par: Parametrization, theta, xp=jnp):
     """Multiplicative factors (viscosity, moment, weight) applied to the logs' meta values."""
-    return tuple(jnp.exp(_get(par, theta, f"log_{f}", jnp.zeros(()))) for f in FREEABLE)
+    return tuple(xp.exp(_get(par, theta, f"log_{f}", xp.zeros(()))) for f in FREEABLE)
 
 
 def _skew(r):
@@ -187,14 +197,15 @@ _IDX = {"C11": (3, 3), "C13": (3, 5), "C33": (5, 5), "C12": (3, 4), "C23": (4, 5
         "D31": (2, 3), "A11": (0, 0), "A22": (1, 1), "A33": (2, 2), "A12": (0, 1), "A13": (0, 2), "A23": (1, 2)}
 
 
-def physical_values(par: Parametrization, theta, base: BaseModel, knowns):
+def physical_values(par: Parametrization, theta, base: BaseModel, knowns, xp=jnp):
     """Reported physical values as a dict of jnp scalars (for the delta method).
 
     Mobility entries (SI, at μ_ref, body frame about O_G), ``lever_arm_m`` (:func:`lever_arm_x_m`,
     O_G ahead of the centre of mobility: > 0), the tracked-point offset
     ℓ, and the freed knowns (``knowns`` = (viscosity, moment, weight) meta values of the first
-    log, which the free factors multiply)."""
-    M = mobility_from_theta(par, theta, base)
+    log, which the free factors multiply).  ``xp`` the array namespace (numpy with a numpy
+    ``base`` for host evaluations)."""
+    M = mobility_from_theta(par, theta, base, xp)
     out = {}
     for n in PHYSICAL_NAMES[:22]:
         if n == "A22_A33":
@@ -203,7 +214,7 @@ def physical_values(par: Parametrization, theta, base: BaseModel, knowns):
             out[n] = M[_IDX[n]]
     out["lever_arm_m"] = lever_arm_x_m(M)
     out["tracked_point_offset_m"] = tracked_offset_m(par, theta, base)
-    fac = known_factors(par, theta)
+    fac = known_factors(par, theta, xp)
     for f, key, k0, fa in zip(FREEABLE, PHYSICAL_NAMES[-3:], knowns, fac):
         if f in par.free:
             out[key] = k0 * fa
