@@ -6,7 +6,7 @@ tracking noise (0.5 µm, 1°) and 5 % lost frames are added; ``fit_logs`` runs f
 (data-driven) start.  Brownian motion is not in the identifier's model, so it shows up as extra
 residual (the noise re-estimate absorbs it).
 
-    python benchmarks/identify_abf.py [--duration-s 60] [--seed 1]
+    python benchmarks/identify_abf.py [--duration-s 60] [--seed 1] [--window-s 1]
 """
 
 from __future__ import annotations
@@ -23,6 +23,7 @@ def main():
     ap.add_argument("--duration-s", type=float, default=60.0)
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--rate-Hz", type=float, default=30.0)
+    ap.add_argument("--window-s", type=float, default=1.0, help="multiple-shooting window of the fit (s)")
     args = ap.parse_args()
     import jax
 
@@ -75,7 +76,7 @@ def main():
             "truth": truth_dict(p)}
     lg = Log(meta=meta, t_s=np.arange(n) * period, x_m=P[0] * nan, y_m=P[1] * nan, z_m=P[2] * nan,
              theta_d_rad=td * nan, theta_i_rad=ti * nan, valid=valid, field_t_s=ft, field_B_T=FB.T)
-    res = fit_logs([lg], FitConfig(progress=False))
+    res = fit_logs([lg], FitConfig(progress=False, window_s=args.window_s))
     tv = mobility_values(np.asarray(p.mobility_ref))
     out = dict(converged=res.quality["converged"], start=res.quality["start"],
                rms_position_m=res.quality["rms_position_m"], sigma_position_m=res.quality["sigma_position_m"],
