@@ -8,7 +8,8 @@ point the matrices refer to; default 0, the helix's axial midpoint); ``viscosity
 
 OUT.json: ``resistance`` ([F; T] = R [v; Ω]) and ``mobility`` (R⁻¹) as 6×6 lists of rows,
 ``method``, ``discretisation``, ``convergence`` (the same matrix at twice the resolution:
-the largest scaled change max |ΔR_ij|/√(R_ii R_jj) and the change of each diagonal entry),
+the largest scaled change max |ΔR_ij|/√(R_ii R_jj), the relative spectral norm of the scaled
+change, and the change of each diagonal entry),
 ``smallest_scaled_eigenvalue`` of the mobility (> 0: SPD), ``viscosity_Pa_s``, the wall.
 
 Methods: ``rs`` regularized Stokeslets (:mod:`helixjax.stokes_solver`), ``rft`` Lighthill
@@ -58,7 +59,7 @@ def compute_mobility(geometry: dict, method: str = "rs", wall_distance_m=None, w
     jax.config.update("jax_enable_x64", True)
     import jax.numpy as jnp
 
-    from .stokes_geometry import default_resolution, geometry_from_dict
+    from .stokes_geometry import HEAD_BLOB_PER_SPACING, default_resolution, geometry_from_dict, tube_spacing_m
     from .stokes_solver import METHODS, Wall, check_wall, convergence as conv, resistance, spd_mobility
 
     if method not in METHODS:
@@ -87,14 +88,16 @@ def compute_mobility(geometry: dict, method: str = "rs", wall_distance_m=None, w
     else:
         res = default_resolution(geom, resolution)
         R = np.asarray(resistance(geom, res, "rs", wall))
-        out["discretisation"] = {"n_filament_nodes": res.n_filament, "n_head_nodes": res.n_head,
-                                 "filament_blob_m": float(geom.filament_radius_m) * math.sqrt(math.e),
-                                 "filament_spacing_m": None if res.n_filament == 0 else
-                                 float(geom.turns) * math.hypot(float(geom.pitch_m), 2 * math.pi * float(geom.helix_radius_m)) / res.n_filament}
+        h = None if res.n_filament == 0 else float(tube_spacing_m(geom, res))
+        out["discretisation"] = {"filament": None if res.n_filament == 0 else "tube surface",
+                                 "n_filament_rings": res.n_filament, "n_around": res.n_around, "n_cap_nodes": res.n_cap,
+                                 "n_filament_nodes": res.n_filament * res.n_around + 2 * res.n_cap, "n_head_nodes": res.n_head,
+                                 "filament_spacing_m": h, "filament_blob_m": None if h is None else HEAD_BLOB_PER_SPACING * h}
         if convergence:
             c = conv(geom, "rs", wall, 2.0) if resolution == 1.0 else None
             if c is not None:
-                out["convergence"] = {k: c[k] for k in ("refined_resolution", "max_scaled_change", "diagonal_relative_change")}
+                out["convergence"] = {k: c[k] for k in ("refined_resolution", "max_scaled_change", "norm_scaled_change",
+                                                        "diagonal_relative_change")}
         s = 1.0 / np.sqrt(np.diag(R))
         M = np.linalg.inv(R * s[:, None] * s[None, :]) * s[:, None] * s[None, :]
         M = 0.5 * (M + M.T)

@@ -13,16 +13,30 @@ x = ``reference_x_m``.
 Nodes (static counts in :class:`Resolution`, positions traced, so a geometry can be
 jit-compiled, vmapped and differentiated):
 
-* filament: ``n_filament`` nodes at the midpoints of equal arc-length cells;
-  regularized-Stokeslet blob ε_f = √e · b (the line of Cortez blobs whose local
-  expansion equals Johnson/Keller–Rubinow slender-body theory for a filament of radius b:
-  ∫S^ε ds = 2 ln(2ℓ/ε) + 2 normal, 4 ln(2ℓ/ε) tangential, matching 2 ln(2ℓ/b) + 1 and
-  4 ln(2ℓ/b) − 2 for ε = b e^{1/2}).  Default spacing ε_f / 2.
+* filament, default (``n_around`` > 0): nodes on the surface of the filament tube (radius b
+  around the centreline), ``n_around`` per ring in the centreline's Frenet plane, rings
+  staggered by half a node, ``n_filament`` rings at equal arc spacing Δs on the cylinder
+  part, closed by two hemispherical caps of ``n_cap`` Fibonacci nodes each (the caps are
+  centred b inside the arc ends, so the tube's tip-to-tip length is the arc length
+  Λ_arc).  Spacing h = √(Δs 2πb / n_around), blob and shrink as for the head (below).  A
+  surface discretisation with a blob proportional to its spacing has a continuum limit
+  (the single-layer Stokes equation on the body's surface), so refining it converges
+  (docs/hydrodynamics.md, "Convergence").
+* filament, line of blobs (``n_around`` = 0): ``n_filament`` nodes at the midpoints of equal
+  arc-length cells on the centreline; blob ε_f = √e · b (the line of Cortez blobs whose
+  local expansion equals Johnson/Keller–Rubinow slender-body theory for a filament of radius
+  b: ∫S^ε ds = 2 ln(2ℓ/ε) + 2 normal, 4 ln(2ℓ/ε) tangential, matching 2 ln(2ℓ/b) + 1 and
+  4 ln(2ℓ/b) − 2 for ε = b e^{1/2}); spacing ε_f / 2.  A line of fixed-ε blobs is a
+  first-kind equation with a smooth kernel and no continuum limit: halving its spacing
+  changes the rotation entries by ~2 % per halving without end; kept as the cheap model for
+  long filaments (``default_resolution(..., filament="line")``).
 * head: ``n_head`` Fibonacci-lattice nodes on a sphere of radius a (1 − κ h/a), spacing
   h = a √(4π / n_head), blob ε_h = c h with c = 0.55, κ = 0.131.  These two constants of
   the discretisation make the translation and rotation resistance of a lone sphere agree
   with 6πμa and 8πμa³ to < 0.4 % for 300–1200 nodes (tests/test_stokes.py); the wall
-  factors of benchmarks/stokes.py then check it independently.
+  factors of benchmarks/stokes.py then check it independently.  The filament tube uses the
+  same two constants (a blob per spacing is a property of the surface quadrature, not of
+  the body).
 """
 
 from __future__ import annotations
@@ -45,11 +59,17 @@ __all__ = [
     "HEAD_BLOB_PER_SPACING",
     "HEAD_SHRINK_PER_SPACING",
     "FILAMENT_BLOB_PER_RADIUS",
+    "TUBE_NODES_AROUND",
+    "min_wall_gap_m",
+    "tube_nodes",
+    "tube_spacing_m",
 ]
 
 FILAMENT_BLOB_PER_RADIUS = math.sqrt(math.e)  # ε_f / b
 HEAD_BLOB_PER_SPACING = 0.55  # ε_h / h
 HEAD_SHRINK_PER_SPACING = 0.131  # (a − a_nodes) / h
+TUBE_NODES_AROUND = 6  # filament-tube nodes per ring at the default resolution
+TUBE_SHRINK_PER_SPACING = 0.16  # (b − b_nodes) / h: calibrated (module docstring)
 
 
 class StokesGeometry(NamedTuple):
@@ -67,10 +87,15 @@ class StokesGeometry(NamedTuple):
 
 
 class Resolution(NamedTuple):
-    """Static node counts (never traced): 0 filament nodes = sphere alone, 0 head nodes = no head."""
+    """Static node counts (never traced): 0 filament nodes = sphere alone, 0 head nodes = no head.
+
+    ``n_around`` > 0: the filament is a tube surface of ``n_filament`` rings × ``n_around`` nodes
+    plus two caps of ``n_cap`` nodes; ``n_around`` = 0: a line of ``n_filament`` blobs."""
 
     n_filament: int
     n_head: int
+    n_around: int = 0
+    n_cap: int = 0
 
 
 def _num(d, key, where):
@@ -168,6 +193,9 @@ def check_geometry(geom: StokesGeometry) -> None:
     gap = p * math.cos(math.atan2(2 * math.pi * rho, p))
     if 2 * b >= gap:
         raise ValueError(f"filament_radius_m={b:g} is too thick: neighbouring turns overlap (2b ≥ p cos ψ = {gap:g} m)")
+    arc = N * math.hypot(p, 2 * math.pi * rho)
+    if arc <= 2 * b:
+        raise ValueError(f"turns={N:g} is too few: the filament's arc length {arc:g} m must exceed its diameter 2b")
     a = g["head_radius_m"]
     if a > 0:
         phi = np.linspace(-math.pi * N, math.pi * N, 2001)
@@ -178,18 +206,58 @@ def check_geometry(geom: StokesGeometry) -> None:
                              f"(closest centreline point {dmin:g} m < a + b)")
 
 
-def default_resolution(geom: StokesGeometry, factor: float = 1.0, method: str = "rs") -> Resolution:
-    """Node counts from concrete geometry values: filament spacing ε_f/2, 400 head nodes;
-    ``factor`` divides the spacings (``factor`` = 2: twice the resolution)."""
-    rho, p, N, b, a = (float(np.asarray(x)) for x in (geom.helix_radius_m, geom.pitch_m, geom.turns,
-                                                       geom.filament_radius_m, geom.head_radius_m))
-    nf = 0
-    if N > 0:
-        arc = N * math.hypot(p, 2 * math.pi * rho)
-        ds = FILAMENT_BLOB_PER_RADIUS * b / 2.0
-        nf = max(8, int(math.ceil(factor * arc / ds)))
+def _arc_m(geom) -> float:
+    return float(geom.turns) * math.hypot(float(geom.pitch_m), 2 * math.pi * float(geom.helix_radius_m))
+
+
+def default_resolution(geom: StokesGeometry, factor: float = 1.0, method: str = "rs", filament: str = "tube") -> Resolution:
+    """Node counts from concrete geometry values; ``factor`` divides every spacing (``factor`` = 2:
+    twice the resolution).
+
+    ``filament="tube"`` (default): ``round(6 factor)`` nodes around (at least 3), ring spacing
+    (2πb/n_around)(√3/2) (equilateral staggered lattice), caps of the same area per node;
+    head: ``round(400 factor²)`` nodes.  ``filament="line"``: a line of blobs at spacing
+    ε_f/(2 factor)."""
+    if filament not in ("tube", "line"):
+        raise ValueError(f"filament must be 'tube' or 'line'; got {filament!r}")
+    N, b, a = (float(np.asarray(x)) for x in (geom.turns, geom.filament_radius_m, geom.head_radius_m))
     nh = int(round(400 * factor * factor)) if a > 0 else 0
-    return Resolution(nf, nh)
+    if N <= 0:
+        return Resolution(0, nh)
+    arc = _arc_m(geom)
+    if filament == "line":
+        ds = FILAMENT_BLOB_PER_RADIUS * b / 2.0
+        return Resolution(max(8, int(math.ceil(factor * arc / ds))), nh)
+    m = max(3, int(round(TUBE_NODES_AROUND * factor)))
+    w = 2 * math.pi * b / m  # spacing around
+    ds = w * math.sqrt(3.0) / 2.0
+    rings = max(2, int(math.ceil((arc - 2 * b) / ds)))
+    n_cap = max(1, int(round(2 * math.pi * b * b / (w * ds))))
+    return Resolution(rings, nh, m, n_cap)
+
+
+def tube_spacing_m(geom: StokesGeometry, res: Resolution):
+    """Spacing h = √(Δs 2πb / n_around) of the filament tube's nodes (m; traced)."""
+    speed = jnp.sqrt((geom.pitch_m / (2.0 * jnp.pi)) ** 2 + geom.helix_radius_m**2)
+    arc = 2.0 * jnp.pi * geom.turns * speed
+    ds = (arc - 2.0 * geom.filament_radius_m) / res.n_filament
+    return jnp.sqrt(ds * 2.0 * jnp.pi * geom.filament_radius_m / res.n_around)
+
+
+def min_wall_gap_m(geom: StokesGeometry, res: Resolution) -> float:
+    """Smallest envelope gap (m) at which every node stays at least its blob size above a wall
+    (singular images beside regularized blobs lose positive definiteness closer): (c − κ) h for a
+    surface (tube, head), ε_f − b for the line of blobs."""
+    g = 0.0
+    if res.n_filament > 0:
+        if res.n_around > 0:
+            g = max(g, (HEAD_BLOB_PER_SPACING - HEAD_SHRINK_PER_SPACING) * float(tube_spacing_m(geom, res)))
+        else:
+            g = max(g, (FILAMENT_BLOB_PER_RADIUS - 1.0) * float(geom.filament_radius_m))
+    if res.n_head > 0:
+        h = float(geom.head_radius_m) * math.sqrt(4.0 * math.pi / res.n_head)
+        g = max(g, (HEAD_BLOB_PER_SPACING - HEAD_SHRINK_PER_SPACING) * h)
+    return g
 
 
 def helix_nodes(geom: StokesGeometry, n: int):
@@ -203,6 +271,39 @@ def helix_nodes(geom: StokesGeometry, n: int):
     T = jnp.stack([jnp.broadcast_to(c, phi.shape), -rho * jnp.sin(phi), chi * rho * jnp.cos(phi)], -1) / speed
     ds = 2.0 * jnp.pi * geom.turns * speed / n
     return X, T, ds
+
+
+def _helix_frame(geom: StokesGeometry, s_m):
+    """Centreline point, tangent, normal (towards the axis) and χ × binormal at arc lengths ``s_m`` from the back end
+    (the chirality χ in the last makes a left-handed helix's nodes the exact mirror image of the right-handed one's)."""
+    c = geom.pitch_m / (2.0 * jnp.pi)
+    rho, chi = geom.helix_radius_m, geom.chirality
+    speed = jnp.sqrt(c * c + rho * rho)
+    phi = -jnp.pi * geom.turns + s_m / speed
+    X = jnp.stack([c * phi, rho * jnp.cos(phi), chi * rho * jnp.sin(phi)], -1)
+    T = jnp.stack([jnp.broadcast_to(c, phi.shape), -rho * jnp.sin(phi), chi * rho * jnp.cos(phi)], -1) / speed
+    N = jnp.stack([0.0 * phi, -jnp.cos(phi), -chi * jnp.sin(phi)], -1)
+    return X, T, N, chi * jnp.cross(T, N)
+
+
+def tube_nodes(geom: StokesGeometry, res: Resolution):
+    """Filament-tube nodes (n_filament n_around + 2 n_cap, 3) (m) and their blob ε_t = c h (m) (module docstring)."""
+    b = geom.filament_radius_m
+    speed = jnp.sqrt((geom.pitch_m / (2.0 * jnp.pi)) ** 2 + geom.helix_radius_m**2)
+    arc = 2.0 * jnp.pi * geom.turns * speed
+    h = tube_spacing_m(geom, res)
+    r = b - TUBE_SHRINK_PER_SPACING * h
+    k = jnp.arange(res.n_filament, dtype=b.dtype)
+    X, _, N, B = _helix_frame(geom, b + (k + 0.5) * (arc - 2.0 * b) / res.n_filament)
+    j = np.arange(res.n_around)[None, :] + 0.5 * (np.arange(res.n_filament)[:, None] % 2)
+    al = jnp.asarray(2.0 * np.pi * j / res.n_around, dtype=b.dtype)
+    P = X[:, None, :] + r * (jnp.cos(al)[..., None] * N[:, None, :] + jnp.sin(al)[..., None] * B[:, None, :])
+    parts = [P.reshape(-1, 3)]
+    U = jnp.asarray(_fibonacci(2 * res.n_cap)[: res.n_cap], dtype=b.dtype)  # the z > 0 half
+    for s_c, sign in ((b, -1.0), (arc - b, 1.0)):
+        Xc, Tc, Nc, Bc = _helix_frame(geom, jnp.reshape(s_c, (1,)))
+        parts.append(Xc + r * (U[:, 0:1] * Nc + U[:, 1:2] * Bc + sign * U[:, 2:3] * Tc))
+    return jnp.concatenate(parts, 0), HEAD_BLOB_PER_SPACING * h
 
 
 def _fibonacci(n: int) -> np.ndarray:
@@ -223,12 +324,16 @@ def head_nodes(geom: StokesGeometry, n: int):
 
 
 def body_nodes(geom: StokesGeometry, res: Resolution):
-    """All nodes: positions (n, 3) relative to the reference point, blobs (n,), and the
-    filament part (X_f, T_f, Δs) for slender-body theory (filament nodes come first)."""
+    """All nodes: positions (n, 3) relative to the reference point, blobs (n,), and, for the line of
+    blobs, the filament part (X_f, T_f, Δs) (None for the tube; filament nodes come first)."""
     parts, eps = [], []
     fil = None
     ref = jnp.stack([geom.reference_x_m, 0.0 * geom.reference_x_m, 0.0 * geom.reference_x_m])
-    if res.n_filament > 0:
+    if res.n_filament > 0 and res.n_around > 0:
+        Xt, et = tube_nodes(geom, res)
+        parts.append(Xt - ref)
+        eps.append(jnp.broadcast_to(et, (Xt.shape[0],)))
+    elif res.n_filament > 0:
         Xf, Tf, ds = helix_nodes(geom, res.n_filament)
         parts.append(Xf - ref)
         eps.append(jnp.broadcast_to(FILAMENT_BLOB_PER_RADIUS * geom.filament_radius_m, (res.n_filament,)))

@@ -14,8 +14,8 @@ motion) are Kᵀ F, so the resistance about P is
 symmetric because G is (reciprocity), and the mobility is M = R⁻¹ ([v; Ω] = M [F; T],
 eq. 3 of the paper, about P, body frame, SI).
 
-Method ``"rs"``: regularized Stokeslets on the filament centreline and the head surface
-(Cortez 2005).  Lighthill's slender-body theory (cut-off δ = b√e/2) was tried as ``"sbt"``
+Method ``"rs"``: regularized Stokeslets on the surface of the filament tube (or, the cheap
+model, a line of blobs on its centreline) and on the head surface (Cortez 2005).  Lighthill's slender-body theory (cut-off δ = b√e/2) was tried as ``"sbt"``
 and rejected: its discretised operator has spurious near-zero modes (R entries jumped by
 factors of 2–6 between resolutions), see docs/hydrodynamics.md.  A plane wall (Blake's images) is given by its unit
 normal n (body frame, pointing from the wall into the fluid) and the distance H of P from
@@ -34,11 +34,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .stokes_geometry import FILAMENT_BLOB_PER_RADIUS, Resolution, StokesGeometry, body_nodes, default_resolution, helix_nodes
+from .stokes_geometry import Resolution, StokesGeometry, body_nodes, default_resolution, helix_nodes
 from .stokeslets import pair_matrix
 
 __all__ = ["Wall", "resistance", "mobility", "resistance_jit", "mobility_jit", "wall_frame", "check_wall", "METHODS",
-           "convergence", "spd_mobility"]
+           "convergence", "spd_mobility", "scaled_change"]
 
 METHODS = ("rs", "rft")
 
@@ -92,8 +92,10 @@ def mobility(geom: StokesGeometry, res: Resolution, method: str = "rs", wall: Wa
     return 0.5 * (M + M.T)
 
 
-def check_wall(geom: StokesGeometry, wall: Wall) -> None:
-    """ValueError when the wall cuts the body (any filament surface or head surface point at or below it)."""
+def check_wall(geom: StokesGeometry, wall: Wall, res: Resolution | None = None) -> None:
+    """ValueError when the wall cuts the body (any filament surface or head surface point at or below it),
+    or when a node of the discretisation ``res`` (default: :func:`default_resolution`) comes closer to
+    the wall than its blob size (singular images beside regularized blobs lose positive definiteness)."""
     n = np.asarray(wall.normal_body, dtype=float)
     if n.shape != (3,) or not np.all(np.isfinite(n)) or np.linalg.norm(n) == 0:
         raise ValueError(f"wall_normal must be a non-zero finite 3-vector; got {n.tolist()}")
@@ -101,12 +103,11 @@ def check_wall(geom: StokesGeometry, wall: Wall) -> None:
     H = float(wall.distance_m)
     if not math.isfinite(H):
         raise ValueError(f"wall_distance_m must be finite; got {H}")
-    low, fil_low = [], None
+    low = []
     ref = np.array([float(geom.reference_x_m), 0.0, 0.0])
     if float(geom.turns) > 0:
         Xf, _, _ = helix_nodes(geom, 4096)
-        fil_low = float(((np.asarray(Xf) - ref) @ n).min())
-        low.append(fil_low - float(geom.filament_radius_m))
+        low.append(float(((np.asarray(Xf) - ref) @ n).min()) - float(geom.filament_radius_m))
     if float(geom.head_radius_m) > 0:
         c = np.array([float(geom.head_centre_x_m), 0.0, 0.0]) - ref
         low.append(float(c @ n) - float(geom.head_radius_m))
@@ -114,10 +115,13 @@ def check_wall(geom: StokesGeometry, wall: Wall) -> None:
     if lowest <= 0:
         raise ValueError(f"wall_distance_m={H:g} puts the wall through the body (lowest body point {lowest:g} m from the wall plane; "
                          f"it must be > 0)")
-    eps_f = FILAMENT_BLOB_PER_RADIUS * float(geom.filament_radius_m)
-    if fil_low is not None and H + fil_low < eps_f:
-        raise ValueError(f"wall_distance_m={H:g} is too close: the filament centreline comes {H + fil_low:g} m from the wall, "
-                         f"less than the blob size {eps_f:g} m (singular images beside regularized blobs lose positive definiteness)")
+    res = default_resolution(geom) if res is None else res
+    X, eps, _ = body_nodes(geom, res)
+    clear = H + np.asarray(X) @ n - np.asarray(eps)
+    if clear.min() <= 0:
+        raise ValueError(f"wall_distance_m={H:g} is too close: a node comes {float((H + np.asarray(X) @ n)[clear.argmin()]):g} m from "
+                         f"the wall, less than its blob size {float(np.asarray(eps)[clear.argmin()]):g} m (singular images beside "
+                         f"regularized blobs lose positive definiteness)")
 
 
 def spd_mobility(M) -> float:
@@ -127,15 +131,25 @@ def spd_mobility(M) -> float:
     return float(np.linalg.eigvalsh(M * d[:, None] * d[None, :]).min())
 
 
+def scaled_change(R1, R2):
+    """(max_ij |ΔR_ij| / √(R_ii R_jj),  ‖S ΔR S‖₂ / ‖S R₂ S‖₂) with S = diag(R₂)^{-1/2}, ΔR = R₁ − R₂: the
+    entry-wise and the spectral-norm relative change of a 6×6 whose entries span many decades
+    (the diagonal scaling makes both independent of units and of the reference point's scale)."""
+    R1, R2 = np.asarray(R1, dtype=float), np.asarray(R2, dtype=float)
+    s = 1.0 / np.sqrt(np.abs(np.diag(R2)))
+    D = (R1 - R2) * s[:, None] * s[None, :]
+    return float(np.abs(D).max()), float(np.linalg.norm(D, 2) / np.linalg.norm(R2 * s[:, None] * s[None, :], 2))
+
+
 def convergence(geom: StokesGeometry, method: str = "rs", wall: Wall | None = None, factor: float = 2.0):
-    """R at the default resolution and at ``factor`` × it; the change
-    max_ij |ΔR_ij| / √(R_ii R_jj) (scale-aware: entries of a 6×6 span many decades)."""
+    """R at the default resolution and at ``factor`` × it (every spacing divided by ``factor``); the change
+    max_ij |ΔR_ij| / √(R_ii R_jj) and the relative spectral norm of the scaled change (:func:`scaled_change`)."""
     r1, r2 = default_resolution(geom, 1.0, method), default_resolution(geom, factor, method)
     R1 = np.asarray(resistance(geom, r1, method, wall))
     R2 = np.asarray(resistance(geom, r2, method, wall))
-    s = np.sqrt(np.abs(np.diag(R2)))
-    rel = np.abs(R1 - R2) / (s[:, None] * s[None, :])
-    return {"resolution": r1._asdict(), "refined_resolution": r2._asdict(), "max_scaled_change": float(rel.max()),
+    mx, nrm = scaled_change(R1, R2)
+    return {"resolution": r1._asdict(), "refined_resolution": r2._asdict(), "max_scaled_change": mx,
+            "norm_scaled_change": nrm,
             "diagonal_relative_change": (np.abs(np.diag(R1) - np.diag(R2)) / np.abs(np.diag(R2))).tolist(),
             "resistance": R1, "resistance_refined": R2}
 

@@ -139,18 +139,18 @@ def build_wall_table(geom, res, n_u: int = 8, n_c: int = 9, n_roll: int = 4, min
     """Compute a :class:`WallTable` with the regularized-Stokeslet solver (``res`` static node counts).
 
     n_u gap nodes (u = 1/(1 + g/ℓ) from 0 to u_max, u_max at ``min_gap_m``, default
-    max(0.05 ℓ, 1.5 ε_f − b): closer, the table holds its last value) ×
+    max(0.05 ℓ, 1.5 g_blob), g_blob the gap below which a node of ``res`` comes closer to the wall
+    than its blob (:func:`helixjax.stokes_geometry.min_wall_gap_m`): closer, the table holds its last value) ×
     n_c values of cos β × n_roll rolls: (n_u − 1) n_c n_roll solves, run with ``lax.map``.
     """
-    from .stokes_geometry import FILAMENT_BLOB_PER_RADIUS
+    from .stokes_geometry import min_wall_gap_m
     from .stokes_solver import Wall, mobility
 
     body = body_from_geometry(geom)
     ell = float(body.tail_radius_m + body.filament_radius_m) if float(body.tail_radius_m) > 0 else float(body.head_radius_m)
-    # singular images beside regularized blobs stay positive definite only for nodes at heights ≳ ε_f:
-    # below 1.5 ε_f − b the table is held at its last value (u clipped at u_max)
-    b = float(geom.filament_radius_m) if float(geom.turns) > 0 else 0.0
-    g_min = max(0.05 * ell, 1.5 * FILAMENT_BLOB_PER_RADIUS * b - b) if min_gap_m is None else float(min_gap_m)
+    # singular images beside regularized blobs stay positive definite only for nodes at heights ≳ their blob:
+    # below 1.5 × that gap the table is held at its last value (u clipped at u_max)
+    g_min = max(0.05 * ell, 1.5 * min_wall_gap_m(geom, res)) if min_gap_m is None else float(min_gap_m)
     u_max = 1.0 / (1.0 + g_min / ell)
     u = np.linspace(0.0, u_max, n_u)[1:]
     c = np.linspace(-1.0, 1.0, n_c)

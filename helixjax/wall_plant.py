@@ -37,7 +37,7 @@ from .swimmer import SwimmerParams
 from .wall import WallTable, envelope_gaps, wall_mobility
 
 __all__ = ["Walls", "Contact", "WallModel", "wall_model", "default_contact", "contact_wrench_body", "twist",
-           "min_gap_m", "rollout", "rollout_open_loop"]
+           "min_gap_m", "rollout", "rollout_open_loop", "mobility_at_pose"]
 
 
 class Walls(NamedTuple):
@@ -102,12 +102,9 @@ def min_gap_m(model: WallModel, p, q):
     return jnp.min(jnp.concatenate(gs))
 
 
-def twist(model: WallModel, params: SwimmerParams, p, q, B_world_T):
-    """World velocity of O_G (m/s) and body angular velocity (rad/s) of one swimmer beside the walls."""
+def mobility_at_pose(model: WallModel, params: SwimmerParams, p, q):
+    """Body-frame 6×6 mobility about O_G beside the walls at pose (p, q), at params' reference viscosity."""
     Rm = quat_to_matrix(q)
-    w = wrench_body(params, PlantState(p, q), B_world_T)
-    Fc, Tc = contact_wrench_body(model, p, Rm)
-    wrench = w + jnp.concatenate([Fc, Tc])
     M = params.mobility_ref
     hs = _heights(model.walls, p)
     K = model.walls.normal_world.shape[0]
@@ -121,6 +118,16 @@ def twist(model: WallModel, params: SwimmerParams, p, q, B_world_T):
         # gave an indefinite M in a corner, and a blow-up); the resistance sum stays SPD
         R0 = jnp.linalg.inv(M)
         M = jnp.linalg.inv(R0 + sum(jnp.linalg.inv(M + d) - R0 for d in dMs))
+    return M
+
+
+def twist(model: WallModel, params: SwimmerParams, p, q, B_world_T):
+    """World velocity of O_G (m/s) and body angular velocity (rad/s) of one swimmer beside the walls."""
+    Rm = quat_to_matrix(q)
+    w = wrench_body(params, PlantState(p, q), B_world_T)
+    Fc, Tc = contact_wrench_body(model, p, Rm)
+    wrench = w + jnp.concatenate([Fc, Tc])
+    M = mobility_at_pose(model, params, p, q)
     tw = (M @ wrench) * (params.reference_viscosity_Pa_s / params.viscosity_Pa_s)
     return Rm @ tw[:3], tw[3:]
 

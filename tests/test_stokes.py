@@ -15,7 +15,7 @@ from helixjax.wall_factors import brenner_perpendicular, faxen_parallel  # noqa:
 from helixjax import cli  # noqa: E402
 from helixjax.mobility_cmd import compute_mobility, preset_geometry  # noqa: E402
 from helixjax.stokes_geometry import Resolution, default_resolution, geometry_from_dict  # noqa: E402
-from helixjax.stokes_solver import Wall, check_wall, mobility, resistance, spd_mobility  # noqa: E402
+from helixjax.stokes_solver import Wall, check_wall, mobility, resistance, scaled_change, spd_mobility  # noqa: E402
 from helixjax.stokeslets import blake_image, stokeslet  # noqa: E402
 
 MU = 1.3
@@ -120,19 +120,19 @@ def test_nearly_straight_filament_matches_slender_rod():
     assert abs(0.5 * (R[1, 1] + R[2, 2]) / (4 * math.pi * L / (math.log(L / b) + 0.193)) - 1) < 0.05
 
 
-def test_shm_convergence_and_spd():
-    """Filament: its blob spacing ε_f/2 is part of the model (a line of fixed-ε blobs is a first-kind
-    equation with no continuum limit, docs/hydrodynamics.md); halving the spacing changes the shm 6×6 by
-    ≈ 1.1 % (scaled, rotation entries) and its translation entries by < 0.5 %; asserted as a guard.
-    (Head-node convergence: the lone-sphere tests at 300 and 600 nodes.)"""
-    g = geometry_from_dict(preset_geometry("shm"))
-    r = default_resolution(g, 1.0)
-    R1 = np.asarray(resistance(g, r))
-    R2 = np.asarray(resistance(g, Resolution(2 * r.n_filament, r.n_head)))
-    s = np.sqrt(np.diag(R2))
-    change = np.abs(R1 - R2) / (s[:, None] * s[None, :])
-    assert change.max() < 0.015 and change[:3, :3].max() < 0.005
+def test_filament_tube_converges_and_spd():
+    """The filament as a tube surface (blob ∝ spacing) has a continuum limit: twice the resolution
+    (every spacing halved: 6 → 12 nodes around) changes the 6×6 by < 1 % (max |ΔR_ij|/√(R_ii R_jj));
+    the full swimmers (shm 0.42 %, abf 0.47 %) are in benchmarks/stokes.py.  The cheap line of
+    blobs (ε = √e b) agrees with it within 3 % on the diagonal."""
+    g = geometry_from_dict(dict(helix_radius_m=2e-3, pitch_m=5e-3, turns=1.0, filament_radius_m=0.5e-3))
+    R1 = np.asarray(resistance(g, default_resolution(g, 1.0)))
+    R2 = np.asarray(resistance(g, default_resolution(g, 2.0)))
+    mx, nrm = scaled_change(R1, R2)
+    assert mx < 0.01 and nrm < 0.01
     assert spd_mobility(np.linalg.inv(R1)) > 0
+    RL = np.asarray(resistance(g, default_resolution(g, 1.0, filament="line")))
+    np.testing.assert_allclose(np.diag(RL), np.diag(R2), rtol=0.03)
 
 
 def test_jit_vmap_grad():

@@ -132,5 +132,5 @@ def test_contact_starts_never_penetrate(setup):
     # the bottom start lies on the bottom (wall 0), the side start against the side wall (wall 1)
     for kind, k in (("bottom", 0), ("side", 1)):
         model, _, st = ws.contact_starts(setup, kind, 3, 1)
-        g = ws._final_gaps(model, np.asarray(st.position_m), np.asarray(st.quat))
+        g = ws.final_gaps(model, np.asarray(st.position_m), np.asarray(st.quat))
         assert np.all(g[k] < 1e-3) and np.all(g[1 - k] > g[k]), kind
