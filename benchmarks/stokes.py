@@ -9,7 +9,7 @@
    five pitches; rs and RFT (Lighthill) on the same rows; rs against the slender-body values of
    the λ/R = 9.811 row.  Then a denser pitch sweep λ/R = 2…20 (a/R = 1/16, L/R = 20), rs vs RFT.
 4. Presets shm and abf: the solver's mobility about O_G against the presets' RFT, entry by entry.
-5. Convergence: filament spacing and head nodes ×2.
+5. Convergence: every spacing halved (sphere, helix, shm, abf).
 6. Timing: one 6×6 at the default resolution (jit, compiled), the wall table, and a batched
    rollout (1024 swimmers) of the wall-aware plant against the free plant.
 
@@ -36,7 +36,7 @@ from helixjax.plant import PlantState  # noqa: E402
 from helixjax.presets import preset  # noqa: E402
 from helixjax.rollout import RolloutConfig, simulate_open_loop  # noqa: E402
 from helixjax.stokes_geometry import Resolution, default_resolution, geometry_from_dict  # noqa: E402
-from helixjax.stokes_solver import Wall, resistance, resistance_jit  # noqa: E402
+from helixjax.stokes_solver import Wall, resistance, resistance_jit, scaled_change  # noqa: E402
 from helixjax.wall_factors import brenner_perpendicular as brenner, faxen_parallel as faxen  # noqa: E402
 
 
@@ -66,7 +66,7 @@ def pitch_sweep(quick):
     for lam in ((2.0, 6.0, 12.0) if quick else (2.0, 3.0, 4.5, 6.0, 9.0, 12.0, 16.0, 20.0)):
         geo = {"helix_radius_m": Rh, "pitch_m": lam, "axial_length_m": L, "filament_radius_m": b, "viscosity_Pa_s": mu}
         g = geometry_from_dict(geo)
-        Rs = np.asarray(resistance(g, default_resolution(g)))
+        Rs = np.asarray(resistance(g, default_resolution(g, filament="line")))  # the tube needs ~7000 nodes here
         Rr = np.linalg.inv(rft.helix_mobility(mu, Rh, lam, L / lam, b, 0.0, 0.0))
         row = {"lambda_over_R": lam}
         for name, R in (("rs", Rs), ("rft", Rr)):  # nondimensional by μ R² (thrust), μ R³ (torque), μ R (drag)
@@ -93,16 +93,19 @@ RODENBORN_FIG2 = {
 }
 
 
-def rodenborn_rows():
+def rodenborn_rows(filament="tube", factor=2.0 / 3.0):
+    """Rodenborn's rows with the filament as a tube (default 4 nodes around: the default 6 needs ~6500
+    nodes on the λ/R = 2.2 helix, too many for a dense solve here) or as a line of blobs."""
     d = RODENBORN_FIG2
     R, L, a = d["R_m"], d["L_m"], d["a_m"]
     rows = []
     for i, lr in enumerate(d["lambda_over_R"]):
         lam = lr * R
         g = geometry_from_dict({"helix_radius_m": R, "pitch_m": lam, "axial_length_m": L, "filament_radius_m": a})
-        Rs = np.asarray(resistance(g, default_resolution(g)))
+        res = default_resolution(g, factor, filament=filament)
+        Rs = np.asarray(resistance(g, res))
         Rr = np.linalg.inv(rft.helix_mobility(1.0, R, lam, L / lam, a, 0.0, 0.0))
-        row = {"lambda_over_R": lr}
+        row = {"lambda_over_R": lr, "filament": filament, "resolution": res._asdict()}
         for q, k in (("thrust", (0, 3)), ("torque", (3, 3)), ("drag", (0, 0))):
             scale = {"thrust": R**2, "torque": R**3, "drag": R}[q]
             row[f"{q}_measured"] = d[q][i]
@@ -136,19 +139,19 @@ def presets_vs_rft():
 
 
 def convergence_table():
+    """Every spacing halved (default_resolution factor 2): the 6×6 resistance's change, max |ΔR_ij|/√(R_ii R_jj)
+    and the relative spectral norm of the scaled change (stokes_solver.scaled_change)."""
+    geos = {"sphere": {"sphere_radius_m": 1e-3},
+            "helix": {"helix_radius_m": 2e-3, "pitch_m": 5e-3, "turns": 3, "filament_radius_m": 0.5e-3},
+            "shm": preset_geometry("shm"), "abf": preset_geometry("abf")}
     out = {}
-    for name in ("shm", "abf"):
-        g = geometry_from_dict(preset_geometry(name))
-        r = default_resolution(g)
-        R1 = np.asarray(resistance(g, r))
-        s = None
-        res = {}
-        for label, r2 in (("filament_x2", Resolution(2 * r.n_filament, r.n_head)), ("head_x2", Resolution(r.n_filament, 4 * r.n_head))):
-            R2 = np.asarray(resistance(g, r2))
-            s = np.sqrt(np.diag(R2))
-            res[label] = {"max_scaled_change": float((np.abs(R1 - R2) / (s[:, None] * s[None, :])).max()),
-                          "diag_rel_change": (np.abs(np.diag(R1) - np.diag(R2)) / np.diag(R2)).tolist()}
-        out[name] = {"resolution": r._asdict(), **res}
+    for name, d in geos.items():
+        g = geometry_from_dict(d)
+        r1, r2 = default_resolution(g), default_resolution(g, 2.0)
+        R1, R2 = np.asarray(resistance(g, r1)), np.asarray(resistance(g, r2))
+        mx, nrm = scaled_change(R1, R2)
+        out[name] = {"resolution": r1._asdict(), "refined": r2._asdict(), "max_scaled_change": mx, "norm_scaled_change": nrm,
+                     "diag_rel_change": (np.abs(np.diag(R1) - np.diag(R2)) / np.diag(R2)).tolist()}
     return out
 
 
@@ -161,7 +164,7 @@ def timings(quick):
     for _ in range(n):
         resistance_jit(g, r).block_until_ready()
     one = (time.perf_counter() - t) / n
-    rt = default_resolution(g, 0.5)
+    rt = default_resolution(g, 2.0 / 3.0)
     t = time.perf_counter()
     table = wall.build_wall_table(g, rt, n_u=6, n_c=7, n_roll=4)
     table.dM.block_until_ready()
@@ -203,8 +206,9 @@ def main():
     for r in wall_rows:
         print("sphere/wall n={n_head} h/a={h_over_a}: perp {perpendicular:.4f} (Brenner {brenner:.4f}, {perp_rel_err:+.2%}), "
               "par {parallel:.4f} (Faxén {faxen:.4f}, {par_rel_err:+.2%})".format(**r))
-    rod = rodenborn_rows()
+    rod = rodenborn_rows("line", 1.0) + rodenborn_rows("tube", 2.0 / 3.0)
     for r in rod:
+        print(r["filament"], r["resolution"])
         print("Rodenborn λ/R={lambda_over_R:6.3f}: thrust meas {thrust_measured:.3g} rs {thrust_rs:.3g} ({thrust_rs_err:+.1%}) rft {thrust_rft:.3g} ({thrust_rft_err:+.0%}); "
               "torque meas {torque_measured:.4g} rs {torque_rs:.4g} ({torque_rs_err:+.1%}) rft {torque_rft:.4g} ({torque_rft_err:+.0%}); "
               "drag meas {drag_measured:.3g} rs {drag_rs:.3g} ({drag_rs_err:+.1%}) rft {drag_rft:.3g} ({drag_rft_err:+.0%})".format(**r))

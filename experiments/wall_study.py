@@ -10,10 +10,11 @@ that the tracked point O_G lies on the reference; errors (eq. 6) of O_G on the u
 reference (:func:`helixjax.control.closed_loop.point_errors`).
 
 Operating point.  With the solver's mobility the shm swimmer sediments 1.5× faster than with
-RFT and propels 0.6× as far per turn: no inclination holds altitude below 9.35 Hz, while its
-step-out at the preset's 4 mT is 6.1 Hz (docs/hydrodynamics.md, "Presets").  The study
-therefore runs the rig at B0 = 10 mT (step-out 15.3 Hz) and f = 11 Hz, where the hold
-inclination δθi = 53° lies in the paper's 40–60° band and f is 72 % of step-out.  The default
+RFT and propels less far per turn: no inclination holds altitude at the preset's 2.3 Hz / 4 mT
+(docs/hydrodynamics.md, "Presets").  The study therefore runs the rig at B0 = 10 mT and
+f = 11 Hz: with the study's wall table (free mobility at 4 filament nodes around) the lowest
+hold frequency is 9.8 Hz, step-out 14.3 Hz, and the hold inclination δθi = 58° lies in the
+paper's 40–60° band.  The default
 coils (5 A, 60 V amplifiers) cannot drive 10 mT at 11 Hz; the study's coils have the same
 windings with 8 A / 150 V amplifiers (:data:`COIL_LIMITS`; saturation is counted).
 

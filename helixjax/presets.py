@@ -467,7 +467,7 @@ def preset(name: str, **overrides: Any) -> tuple[SwimmerParams, PresetInfo]:
             geometry["head_centre_x_m"], geometry["origin_x_m"], g["reference_viscosity_Pa_s"])))
         M_rs = np.asarray(_rs_mobility(sg, default_resolution(sg)), dtype=float)
         params = params._replace(mobility_ref=jnp.asarray(M_rs))
-        geometry["drag_model"] = "regularized Stokeslets (helixjax.stokes_solver): centreline blobs + head surface"
+        geometry["drag_model"] = "regularized Stokeslets (helixjax.stokes_solver): filament-tube surface + head surface"
     d = _derive(params, g, moment, W)
     table3 = ()
     if name == "shm":

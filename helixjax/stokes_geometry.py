@@ -247,7 +247,8 @@ def tube_spacing_m(geom: StokesGeometry, res: Resolution):
 def min_wall_gap_m(geom: StokesGeometry, res: Resolution) -> float:
     """Smallest envelope gap (m) at which every node stays at least its blob size above a wall
     (singular images beside regularized blobs lose positive definiteness closer): (c − κ) h for a
-    surface (tube, head), ε_f − b for the line of blobs."""
+    surface (tube, head; the head's κ = 0.131 for both, conservative for the tube's 0.16), ε_f − b for
+    the line of blobs."""
     g = 0.0
     if res.n_filament > 0:
         if res.n_around > 0:

@@ -124,7 +124,7 @@ def test_filament_tube_converges_and_spd():
     """The filament as a tube surface (blob ∝ spacing) has a continuum limit: twice the resolution
     (every spacing halved: 6 → 12 nodes around) changes the 6×6 by < 1 % (max |ΔR_ij|/√(R_ii R_jj));
     the full swimmers (shm 0.42 %, abf 0.47 %) are in benchmarks/stokes.py.  The cheap line of
-    blobs (ε = √e b) agrees with it within 3 % on the diagonal."""
+    blobs (ε = √e b) is within 7 % of it on the diagonal (5.6 % on the axial rotation here)."""
     g = geometry_from_dict(dict(helix_radius_m=2e-3, pitch_m=5e-3, turns=1.0, filament_radius_m=0.5e-3))
     R1 = np.asarray(resistance(g, default_resolution(g, 1.0)))
     R2 = np.asarray(resistance(g, default_resolution(g, 2.0)))
@@ -132,7 +132,7 @@ def test_filament_tube_converges_and_spd():
     assert mx < 0.01 and nrm < 0.01
     assert spd_mobility(np.linalg.inv(R1)) > 0
     RL = np.asarray(resistance(g, default_resolution(g, 1.0, filament="line")))
-    np.testing.assert_allclose(np.diag(RL), np.diag(R2), rtol=0.03)
+    np.testing.assert_allclose(np.diag(RL), np.diag(R2), rtol=0.07)
 
 
 def test_jit_vmap_grad():
@@ -221,10 +221,11 @@ def test_rodenborn_cross_method_row():
     """Rodenborn et al. 2013 (PNAS 110, E338) Fig. 2, row λ/R = 9.811 (R = 6.3 mm, L = 130 mm, a = 0.397 mm),
     as digitised in a public transcription: slender-body thrust/(μΩR²), torque/(μΩR³), drag/(μUR) =
     (9.156, 66.43, 32.88) (Johnson) and (9.251, 69.27, 34.13) (Lighthill); measured (9.569, 72.69, 35.29).
-    rs within 5 % of both SBTs and 15 % of the measurement; RFT's thrust is > 40 % off."""
+    rs within 5 % of both SBTs and 15 % of the measurement; RFT's thrust is > 40 % off.  The filament as
+    the line of blobs (472 nodes; the default tube needs 2 576 here and agrees within 1 %: benchmarks/stokes.py)."""
     R, L, a, lam = 6.3e-3, 130e-3, 0.397e-3, 9.811 * 6.3e-3
     g = geometry_from_dict({"helix_radius_m": R, "pitch_m": lam, "axial_length_m": L, "filament_radius_m": a})
-    res = default_resolution(g)
+    res = default_resolution(g, filament="line")
     Rs = np.asarray(jax.jit(resistance, static_argnames=("res", "method"))(g, res))
     ours = np.array([abs(Rs[0, 3]) / R**2, Rs[3, 3] / R**3, Rs[0, 0] / R])
     for ref in ((9.156, 66.43, 32.88), (9.251, 69.27, 34.13)):

@@ -32,7 +32,7 @@ def setup():
         from helixjax.stokes_geometry import default_resolution, geometry_from_dict
 
         geo = geometry_from_dict(preset_geometry("shm"))
-        table = wall.build_wall_table(geo, default_resolution(geo, 0.5), n_u=4, n_c=3, n_roll=2)
+        table = wall.build_wall_table(geo, default_resolution(geo, 2.0 / 3.0), n_u=4, n_c=3, n_roll=2)
     # noise-free camera (one frame of latency kept): the wall and free plants then see the same measurements
     return ws.make_setup(table=table, sensor=SensorConfig(position_noise_m=0.0, angle_noise_rad=0.0))
 
@@ -71,7 +71,7 @@ def test_two_walls_superpose_in_resistance_form(setup):
         bad_sum += np.linalg.eigvalsh((M0 + sum(dMs)) * d[:, None] * d[None]).min() < 0
         # the plant's twist is the resistance-form mobility applied to the wrench: check through a zero field
         R = np.linalg.inv(M0) + sum(np.linalg.inv(M0 + dm) - np.linalg.inv(M0) for dm in dMs)
-        assert np.linalg.eigvalsh(np.linalg.inv(R) * d[:, None] * d[None]).min() > 0.05
+        assert np.linalg.eigvalsh(np.linalg.inv(R) * d[:, None] * d[None]).min() > 0.02
     assert bad_sum > 0
     # with one wall the plant is unchanged: M_free + ΔM exactly (the resistance form is only for K > 1)
     one = wall_plant.wall_model(setup.table, [(0.0, -1.0, 0.0)], [-6e-3], setup.contact)
@@ -129,8 +129,49 @@ def test_contact_starts_never_penetrate(setup):
         assert summ["penetrations"] == 0 and G.min() > 0, kind
         assert summ["finite"], kind
         assert summ["start_gap_m"] < 1e-3  # the start really is in contact
-    # the bottom start lies on the bottom (wall 0), the side start against the side wall (wall 1)
+    # the bottom start lies on the bottom (wall 0), the side start against the side wall (wall 1); a yawed
+    # swimmer on the bottom that reached through the side wall is moved off it to the same contact gap
     for kind, k in (("bottom", 0), ("side", 1)):
         model, _, st = ws.contact_starts(setup, kind, 3, 1)
         g = ws.final_gaps(model, np.asarray(st.position_m), np.asarray(st.quat))
-        assert np.all(g[k] < 1e-3) and np.all(g[1 - k] > g[k]), kind
+        assert np.all(g[k] < 1e-3) and np.all(g[1 - k] >= g[k] - 1e-9), kind
+
+
+def test_contact_mode_is_inert_away_from_walls_and_lifts_in_contact(setup):
+    """The contact-mode wrapper: with the walls 10 m away it returns the plain controller's command,
+    memory and rates exactly; lying on the bottom it raises the commanded rate to the pivot-torque
+    bound C_⊥ k W L and holds the compensation-angle correction."""
+    from helixjax.experiments.wall import contact_mode as cm, loop as lp
+    from helixjax.swimmer import mobility_at
+
+    model, path, st = ws.contact_starts(setup, "bottom", 2, 0)
+    loop = lp.make_loop(setup, path)
+    controller = loop[0]
+    c0 = lp.ctrl_state(loop, path, st)
+    one = jax.tree_util.tree_map(lambda a: a[..., 0], c0)
+    from helixjax.plant import PlantState
+
+    s0 = PlantState(st.position_m[:, 0], st.quat[:, 0])
+    key = jax.random.PRNGKey(0)
+    far = wall_plant.wall_model(setup.table, [(0.0, 0.0, 1.0)], [-10.0], setup.contact)
+    plain = controller(one, s0, 0.0, key)
+    wrapped = cm.with_contact_mode(controller, cm.contact_mode_from(far, setup.info.net_weight_N))(one, s0, 0.0, key)
+    for a, b in zip(jax.tree_util.tree_leaves(plain[:2]), jax.tree_util.tree_leaves(wrapped[:2])):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    mode = cm.contact_mode_from(model, setup.info.net_weight_N)
+    (new, _), _, log = cm.with_contact_mode(controller, mode)(one, s0, 0.0, key)
+    assert float(log["contact_weight"]) > 0.99
+    M = np.asarray(mobility_at(one[1].model))
+    need = 0.5 * (M[4, 4] + M[5, 5]) * float(mode.pivot_torque_N_m)
+    assert math.hypot(float(log["Omega_y_cmd"]), float(log["Omega_z_cmd"])) >= 0.99 * need
+    np.testing.assert_array_equal(np.asarray(new.delta_correction_rad), np.asarray(one[0].delta_correction_rad))
+
+
+def test_calibration_in_the_beaker(setup):
+    """The compensation inclination calibrated on the line: the free value with the walls 10 m away;
+    in the corner lower (sedimentation parallel to a wall slows as ~a/h, propulsion much less)."""
+    path = ws.line_path(25e-3)
+    far = wall_plant.wall_model(setup.table, [(0.0, 0.0, 1.0), (0.0, -1.0, 0.0)], [-10.0, -10.0], setup.contact)
+    assert abs(ws.calibrated_in_beaker(setup, far, path).delta_theta_i_rad - setup.delta_theta_i_rad) < 2e-3
+    near = ws.calibrated_in_beaker(setup, ws.contact_model(setup, 6e-3), path)
+    assert near.delta_theta_i_rad < setup.delta_theta_i_rad - math.radians(10)

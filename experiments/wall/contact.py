@@ -35,8 +35,8 @@ def calibrated_in_beaker(setup: Setup, model, path, along_m=10e-3, n_iter=4) -> 
     line (``along_m`` from its start, axis along it at the inclination that holds altitude there,
     found by fixed-point iteration), δθi its hold inclination at the study's frequency.  The paper
     measures δθi in the beaker; near walls the free-space value is far off (the sedimentation
-    parallel to a wall slows as ~a/h while the propulsion changes little: hold 17° at the corner's
-    line against 53° in free space, docs/hydrodynamics.md).  The plant is unchanged."""
+    parallel to a wall slows as ~a/h while the propulsion changes little: hold 18° at the corner's
+    line against 58° in free space, docs/hydrodynamics.md).  The plant is unchanged."""
     import jax.numpy as jnp
 
     from helixjax import presets, rotations, wall_plant

@@ -2,9 +2,9 @@
 
 Why (docs/hydrodynamics.md, "Figs. 10–11").  Lying on the bottom, the swimmer can pitch up only
 by pivoting about its lowest point and lifting its net weight W at the lever L from that point
-to O_G: a torque ≈ W L (0.8 mN × 12 mm ≈ 10 µN·m for shm).  The model synthesis asks for the
-torque the law's rate needs in free space, |Ω| / C_⊥ — at the law's rate limit of 1 rad/s about
-9 µN·m — so the body never lifts (θi stays within ±3° of horizontal while 53° is commanded).
+to O_G: a torque ≈ W L (0.8 mN × 17.8 mm ≈ 14 µN·m for shm, pivoting on the tail's back end).  The model synthesis asks for the
+torque the law's rate needs in free space, |Ω| / C_⊥ (a few µN·m), so the body never lifted
+(θi stayed within ±3° of horizontal while 53° was commanded).
 Second, while a wall holds the body, the distances are steady, so the online compensation-angle
 correction (an integral action gated on steadiness) winds up against the wall and must unwind
 after the detachment.

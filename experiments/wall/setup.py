@@ -1,10 +1,10 @@
 """§5.4 study set-up: the operating point, the constants of the experiments, the wall table.
 
-Operating point.  With the solver's mobility the shm swimmer sediments 1.5× faster than with
-RFT and propels 0.6× as far per turn: no inclination holds altitude below ~9.3 Hz, while its
-step-out at the preset's 4 mT is ~6 Hz (docs/hydrodynamics.md, "Presets").  The study
-therefore runs the rig at B0 = 10 mT and f = 11 Hz, where the hold inclination δθi lies in
-the paper's 40–60° band and f is ~70 % of step-out.  The default coils (5 A, 60 V amplifiers)
+Operating point.  With the solver's mobility the shm swimmer sediments faster than with RFT
+and propels less far per turn: no inclination holds altitude at the preset's 2.3 Hz / 4 mT
+(docs/hydrodynamics.md, "Presets").  The study therefore runs the rig at B0 = 10 mT and
+f = 11 Hz: with the study's wall table the lowest hold frequency is 9.8 Hz, step-out 14.3 Hz,
+and the hold inclination δθi = 58° lies in the paper's 40–60° band.  The default coils (5 A, 60 V amplifiers)
 cannot drive 10 mT at 11 Hz; the study's coils have the same windings with 8 A / 150 V
 amplifiers (:data:`COIL_LIMITS`; saturation is counted).
 """
@@ -17,10 +17,10 @@ from typing import NamedTuple
 
 __all__ = ["Setup", "make_setup", "B0_T", "FREQ_HZ", "FRAME_RATE_HZ", "SUBSTEPS", "LINE_DELTAS_M", "QUICK_DELTAS_M",
            "LINE_LENGTH_M", "START_OFFSET_M", "START_HEADING_RAD", "START_MIN_GAP_M", "CONTACT_SIDE_WALL_M",
-           "CONTACT_LINE_HEIGHT_M", "COIL_LIMITS", "FAR_M", "CONTACT_LOAD_FACTOR"]
+           "CONTACT_LINE_HEIGHT_M", "COIL_LIMITS", "FAR_M", "CONTACT_LOAD_FACTOR", "TABLE_RESOLUTION"]
 
-B0_T = 10e-3  # rotating-field amplitude (T): step-out 15.3 Hz with the solver's mobility
-FREQ_HZ = 11.0  # field frequency (Hz): δθi = 53° holds altitude (module docstring)
+B0_T = 10e-3  # rotating-field amplitude (T): step-out 14.3 Hz with the study table's free mobility
+FREQ_HZ = 11.0  # field frequency (Hz): δθi = 58° holds altitude (module docstring)
 FRAME_RATE_HZ = 25.0
 SUBSTEPS = 20  # RK4 steps per camera frame: dt = 2 ms, 45 steps per field turn at 11 Hz
 # contact (wall_plant.default_contact) sized for twice the net weight W: the explicit-step bound then
@@ -34,15 +34,16 @@ START_OFFSET_M = 3e-3
 START_HEADING_RAD = math.radians(20.0)
 START_MIN_GAP_M = 0.2e-3
 CONTACT_SIDE_WALL_M = 6e-3  # side wall y = 6 mm from the contact line
-CONTACT_LINE_HEIGHT_M = 25e-3  # contact line z = 25 mm: at δθi = 53° the tail end lies ~17 mm below O_G
+CONTACT_LINE_HEIGHT_M = 25e-3  # contact line z = 25 mm: at δθi = 58° the tail end lies ~15 mm below O_G
 COIL_LIMITS = dict(current_limit_A=8.0, voltage_limit_V=150.0)  # amplifier for 10 mT at 11 Hz (the default 5 A/60 V saturate)
+TABLE_RESOLUTION = 2.0 / 3.0  # wall table at 4 filament nodes around (3 around is 9 % off in D_xx; 4 is 1.3 %)
 FAR_M = 10.0  # a wall this far is the free-space limit (Blake's far field ~ ℓ/h ~ 3e-4)
 
 
 class Setup(NamedTuple):
     """Everything the experiments share (SI units)."""
 
-    table: object  # helixjax.wall.WallTable (shm, half resolution)
+    table: object  # helixjax.wall.WallTable (shm, TABLE_RESOLUTION of the default)
     params: object  # SwimmerParams with the table's free mobility (plant and controller model)
     info: object  # PresetInfo of shm at B0_T
     fp: object  # FollowParams (gains, δθi at FREQ_HZ, nominal speed, model synthesis)
@@ -63,9 +64,9 @@ def _table(table_file, progress):
     if table_file and os.path.exists(table_file):
         return wall.load_table(table_file)
     if progress:
-        print("building the shm wall table (regularized Stokeslets, half resolution) ...", flush=True)
+        print("building the shm wall table (regularized Stokeslets, 2/3 of the default resolution) ...", flush=True)
     geo = geometry_from_dict(preset_geometry("shm"))
-    table = wall.build_wall_table(geo, default_resolution(geo, 0.5))
+    table = wall.build_wall_table(geo, default_resolution(geo, TABLE_RESOLUTION))
     if table_file:
         os.makedirs(os.path.dirname(os.path.abspath(table_file)), exist_ok=True)
         wall.save_table(table_file, table)
