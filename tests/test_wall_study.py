@@ -139,8 +139,9 @@ def test_contact_starts_never_penetrate(setup):
 
 def test_contact_mode_is_inert_away_from_walls_and_lifts_in_contact(setup):
     """The contact-mode wrapper: with the walls 10 m away it returns the plain controller's command,
-    memory and rates exactly; lying on the bottom it raises the commanded rate to the pivot-torque
-    bound C_⊥ k W L and holds the compensation-angle correction."""
+    memory and rates exactly; lying on the bottom (contact weight w) it scales the commanded rate by
+    1 + w (s − 1) towards the pivot-torque bound C_⊥ k W L and holds the compensation-angle correction
+    in proportion to w."""
     from helixjax.experiments.wall import contact_mode as cm, loop as lp
     from helixjax.swimmer import mobility_at
 
@@ -160,11 +161,16 @@ def test_contact_mode_is_inert_away_from_walls_and_lifts_in_contact(setup):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
     mode = cm.contact_mode_from(model, setup.info.net_weight_N)
     (new, _), _, log = cm.with_contact_mode(controller, mode)(one, s0, 0.0, key)
-    assert float(log["contact_weight"]) > 0.99
+    w = float(log["contact_weight"])
+    assert w > 0.5  # the start lies at the contact gap (0.67 mm < 1 mm)
     M = np.asarray(mobility_at(one[1].model))
     need = 0.5 * (M[4, 4] + M[5, 5]) * float(mode.pivot_torque_N_m)
-    assert math.hypot(float(log["Omega_y_cmd"]), float(log["Omega_z_cmd"])) >= 0.99 * need
-    np.testing.assert_array_equal(np.asarray(new.delta_correction_rad), np.asarray(one[0].delta_correction_rad))
+    om = math.hypot(float(plain[2]["Omega_y_cmd"]), float(plain[2]["Omega_z_cmd"]))
+    sc = max(1.0, need / max(om, cm.OMEGA_FLOOR_RAD_S))
+    assert sc > 2  # the free-space command is far below the pivot bound
+    np.testing.assert_allclose(math.hypot(float(log["Omega_y_cmd"]), float(log["Omega_z_cmd"])), om * (1 + w * (sc - 1)), rtol=1e-9)
+    np.testing.assert_allclose(np.asarray(new.delta_correction_rad), np.asarray(one[0].delta_correction_rad)
+                               + (1 - w) * (np.asarray(plain[0][0].delta_correction_rad) - np.asarray(one[0].delta_correction_rad)))
 
 
 def test_calibration_in_the_beaker(setup):
