@@ -21,8 +21,12 @@ The mode, from the *measured* pose and the known beaker walls (a user knows the 
 * the compensation-angle correction and the lever-arm shift held at their previous values
   in proportion to w (new = old + (1 − w)(new − old)).
 
-Away from the walls (w → 0) the controller is unchanged.  This belongs in the controller
-itself (control/ is outside this module's scope; see the report of issue 12).
+Away from the walls (w → 0) the controller is unchanged.  In the study (docs/hydrodynamics.md,
+"Figs. 10–11") the mode alone lifts the uncalibrated controller off the bottom but does not make
+it converge; the compensation inclination calibrated in the beaker
+(:func:`helixjax.experiments.wall.contact.calibrated_in_beaker`) is what makes both contact
+starts converge, and with it the mode is a safeguard.  This belongs in the controller itself
+(control/ is outside this module's scope; see the report of issue 12).
 """
 
 from __future__ import annotations
