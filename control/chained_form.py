@@ -1,4 +1,5 @@
-"""Chained form of the corrected error kinematics (Lemma 4.1, generalised), by autodiff.
+"""Chained form of the corrected error kinematics (Lemma 4.1, generalised): closed form,
+with the autodiff construction kept as its test oracle.
 
 Change of coordinates (Lemma 4.1) and inputs, for the error state
 q = (s, d_y, θde, d_z, θie) of :mod:`helixjax.error_kinematics` and the path frame at s::
@@ -9,7 +10,7 @@ q = (s, d_y, θde, d_z, θie) of :mod:`helixjax.error_kinematics` and the path f
 
 so that, whatever the frame, ż1 = u1, ż2 = z3 u1, ż3 = u2, ż4 = z5 u1, ż5 = u3.
 
-Nothing here is written out by hand: ṡ, ḋ_y, ḋ_z come from
+Oracle (:func:`chained_form_autodiff`): nothing is written out by hand: ṡ, ḋ_y, ḋ_z come from
 :func:`helixjax.error_kinematics.error_rates` (corrected eq. 9, any adapted frame), and
 u2, u3 are the directional derivatives (``jax.jacfwd``) of (z3, z5) along q̇ — including
 the s-dependence of c, τ, ω_y through :func:`helixjax.paths.frame_at`, the heading-frame
@@ -18,7 +19,17 @@ z3, z5 do not depend on v (it cancels in the ratio) nor on δ, so::
 
     z3 = D tθde + τ d_z,   z5 = D tθie / cθde − τ d_y,   D = 1 − c d_y + ω_y d_z
 
-(checked in the tests, not used by the code).  q̇ is affine in the steering rates, hence
+and :func:`chained_form` (the controller's) differentiates these by hand (docs/derivations.md,
+"Analytic chained form"), with s' = d/ds of the frame scalars (PathFrame's dc/ds, dτ/ds,
+dω_y/ds) and κ = −c' d_y + ω_y' d_z::
+
+    ∂z3/∂(s, d_y, θde, d_z, θie) = (κ tθde + τ' d_z,  −c tθde,  D/c²θde,  ω_y tθde + τ,  0)
+    ∂z5/∂(…) = (κ tθie/cθde − τ' d_y,  −c tθie/cθde − τ,  D tθie sθde/c²θde,
+                ω_y tθie/cθde,  D/(c²θie cθde))
+
+and q̇ = q̇|_{Ω=0} + B Ω with B's rows θde, θie the steering map M of
+:func:`helixjax.error_kinematics.steering_map` (the other rows are 0).  q̇ is affine in
+the steering rates, hence
 
     (u2, u3) = G (Ω_y, Ω_z) + g,   G = ∂(z3, z5)/∂q · ∂q̇/∂Ω,   g = ∂(z3, z5)/∂q · q̇|_{Ω=0}
 
@@ -43,7 +54,7 @@ import jax
 import jax.numpy as jnp
 
 from helixjax import paths
-from helixjax.error_kinematics import ErrorState, error_rates
+from helixjax.error_kinematics import ErrorState, error_rates, steering_map
 
 __all__ = [
     "ChainedState",
@@ -51,6 +62,7 @@ __all__ = [
     "PaperGammas",
     "chained_state",
     "chained_form",
+    "chained_form_autodiff",
     "chained_inputs",
     "chained_rates",
     "paper_gammas",
@@ -138,11 +150,63 @@ def chained_form(
     delta_theta_i_rad=0.0,
     delta_theta_d_rate_rad_s=0.0,
     delta_theta_i_rate_rad_s=0.0,
+    frame=None,
 ) -> ChainedForm:
-    """z, u1 and the affine input map (G, g) at q: (u2, u3) = G (Ω_y, Ω_z) + g.
+    """z, u1 and the affine input map (G, g) at q: (u2, u3) = G (Ω_y, Ω_z) + g — closed form.
 
     ``v_m_s`` is the total speed along x_d; δ, δ̇ the compensation angles and their rates
-    (as in :func:`helixjax.error_kinematics.error_rates`).
+    (as in :func:`helixjax.error_kinematics.error_rates`); ``frame`` the PathFrame at q.s
+    if the caller has it.  The Jacobian of (z3, z5) is the hand derivative of the module
+    docstring, evaluated at the guarded state (the same guards as the autodiff oracle,
+    :func:`chained_form_autodiff`, equal to it to round-off outside the 1e-9 sliver of D).
+    """
+    qv = _q_vec(q)
+    frame = paths.frame_at(path, qv[0]) if frame is None else frame
+    s, d_y, th_d, d_z, th_i = (qv[i] for i in range(5))
+    c, tau, wy = frame.curvature_per_m, frame.torsion_per_m, frame.omega_y_per_m
+    dc, dtau, dwy = frame.dcurvature_ds, frame.dtorsion_ds, frame.domega_y_ds
+    qg = _guard_denominator(qv, frame)
+    gy, gz = qg[1], qg[3]
+    D = 1.0 - c * gy + wy * gz
+    cde, sde = jnp.cos(th_d), jnp.sin(th_d)
+    cie, sie = jnp.cos(th_i), jnp.sin(th_i)
+    # ṡ at unit speed with the oracle's floor: z3 = ḋ_y/ṡ, z5 = ḋ_z/ṡ
+    sd1 = cie * cde / D
+    floor = jnp.abs(sd1) < _SDOT_EPS
+    sd1 = jnp.where(floor, jnp.where(sd1 >= 0.0, _SDOT_EPS, -_SDOT_EPS), sd1)
+    z3 = cie * sde / sd1 + tau * gz
+    z5 = sie / sd1 - tau * gy
+    # tangent quantities, written with cos θ kept away from 0 (the law clips θ to ±θ_out)
+    inv_cde = 1.0 / jnp.where(cde == 0.0, 1e-300, cde)
+    inv_cie = 1.0 / jnp.where(cie == 0.0, 1e-300, cie)
+    tde, tie = sde * inv_cde, sie * inv_cie
+    kap = -dc * gy + dwy * gz
+    J3 = (kap * tde + dtau * gz, -c * tde, D * inv_cde * inv_cde, wy * tde + tau)
+    r = tie * inv_cde
+    J5 = (kap * r - dtau * gy, -c * r - tau, D * r * tde, wy * r, D * inv_cie * inv_cie * inv_cde)
+    # q̇ at Ω = 0 and the steering map (rows θde, θie; columns Ω_y, Ω_z)
+    qe = ErrorState(s, d_y, th_d, d_z, th_i)
+    args = (delta_theta_d_rad, delta_theta_i_rad, delta_theta_d_rate_rad_s, delta_theta_i_rate_rad_s)
+    r0 = error_rates(qe, frame, v_m_s, 0.0, 0.0, *args)  # q̇ at Ω = 0 (XLA shares its steering map)
+    sdot, dydot, dzdot, b = r0.s, r0.d_y, r0.d_z, (r0.theta_de, r0.theta_ie)
+    M, _ = steering_map(qe, frame, v_m_s, *args)
+    G = jnp.stack([J3[2] * M[0], J5[2] * M[0] + J5[4] * M[1]])
+    g = jnp.stack([J3[0] * sdot + J3[1] * dydot + J3[2] * b[0] + J3[3] * dzdot,
+                   J5[0] * sdot + J5[1] * dydot + J5[2] * b[0] + J5[3] * dzdot + J5[4] * b[1]])
+    return ChainedForm(ChainedState(s, d_y, z3, d_z, z5), sdot, G, g)
+
+
+def chained_form_autodiff(
+    q: ErrorState,
+    path,
+    v_m_s,
+    delta_theta_d_rad=0.0,
+    delta_theta_i_rad=0.0,
+    delta_theta_d_rate_rad_s=0.0,
+    delta_theta_i_rate_rad_s=0.0,
+) -> ChainedForm:
+    """Oracle of :func:`chained_form`: z, u1 and (G, g) by ``jax.jacfwd`` of (z3, z5) =
+    (ḋ_y, ḋ_z)/ṡ (corrected eq. 9) along q̇ (test reference; same arguments).
     """
     qv = _q_vec(q)
     q = ErrorState(*qv)

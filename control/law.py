@@ -250,7 +250,7 @@ def control_law(
     q_c = ErrorState(s, dy_c, _clip(th_d, p.theta_out_rad, smooth), dz_c, _clip(th_i, p.theta_out_rad, smooth))
 
     cf = chained_form(q_c, path, v_m_s, p.delta_theta_d_rad, p.delta_theta_i_rad,
-                      delta_theta_d_rate_rad_s, delta_theta_i_rate_rad_s)
+                      delta_theta_d_rate_rad_s, delta_theta_i_rate_rad_s, frame=frame)
     z, u1, G, g = cf
     sgn = jnp.tanh(u1 / p.u1_smooth_m_s) if smooth else jnp.sign(u1)
     u12 = -p.kd1_per_m2 * z.z2 - sgn * p.kt1_per_m * z.z3  # (25)

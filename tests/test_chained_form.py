@@ -268,3 +268,37 @@ def test_smooth_law_at_singularities_and_gradient_matches_fd():
           - vals(prm._replace(kd1_per_m2=prm.kd1_per_m2 - h), x, V))[-1] / (2 * h)
     np.testing.assert_allclose(gp.kd1_per_m2[-1], fd @ np.array([1.0, 0.7]), rtol=1e-6)
     assert abs(float(gp.kd1_per_m2[-1])) > 0
+
+
+# ----------------------------------------------------------------------------------
+# the closed form used by the law against its autodiff oracle
+# ----------------------------------------------------------------------------------
+@jax.jit
+def _both_forms(q, path, d, v):
+    return cf.chained_form(q, path, v, *d), cf.chained_form_autodiff(q, path, v, *d)
+
+
+@pytest.mark.parametrize("name", list(PATHS))
+def test_analytic_chained_form_equals_autodiff(name):
+    """z, u1, G, g of the hand derivative == jacfwd of (ḋ_y, ḋ_z)/ṡ, at random states and next
+    to the singular points θde, θie → ±π/2 (no NaN; there the oracle's own round-off grows
+    like 1/cos θ, so the tolerance is relative to the largest entry and looser)."""
+    path = get_path(name)
+    rng = np.random.default_rng(7)
+    L = float(paths.length_m(path))
+    for i in range(12):
+        q = [rng.uniform(0.1, 0.9) * L, rng.uniform(-3e-3, 3e-3), rng.uniform(-1.4, 1.4),
+             rng.uniform(-3e-3, 3e-3), rng.uniform(-1.4, 1.4)]
+        near = i % 3
+        if near == 1:
+            q[2] = np.sign(q[2]) * (np.pi / 2 - 1e-6 * rng.uniform(0.5, 1.0))
+        elif near == 2:
+            q[4] = np.sign(q[4]) * (np.pi / 2 - 1e-6 * rng.uniform(0.5, 1.0))
+        q = ErrorState(*[jnp.asarray(x) for x in q])
+        d = jnp.asarray(rng.uniform(-0.3, 0.3, 4))
+        a, b = _both_forms(q, path, d, jnp.asarray(V))
+        for x, y in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b)):
+            x, y = np.asarray(x), np.asarray(y)
+            assert np.all(np.isfinite(x))
+            tol = 1e-12 if near == 0 else 1e-9
+            np.testing.assert_allclose(x, y, rtol=0, atol=tol * np.max(np.abs(y)) + 1e-300)
