@@ -33,7 +33,7 @@ from helixjax.swimmer import SwimmerParams
 
 from .coils import HelmholtzCoils, default_coils, field_and_rate, limited_field_fn, apply_limits
 from .law import LawParams, control_law
-from .sensing import SensorConfig, SensorState, init_sensor, measure
+from .sensing import SensorConfig, SensorState, draw_noise, init_sensor, measure
 from .synthesis import advance_phase, model_field, model_field_at, paper_field
 from helixjax.fields import field_at, rotation_basis
 
@@ -186,19 +186,22 @@ def make_follow_controller(path, config: FollowConfig, frame_period_s: float, co
         step = fp.adapt_rate_per_m_s * Tf * d * gate
         corr = jnp.clip(corr - step, -DELTA_CORRECTION_MAX_RAD, DELTA_CORRECTION_MAX_RAD)
         raw = fp.lever_m * (x_B - axis_from_disturbance(frame.x_F, fp.law.delta_theta_d_rad, fp.law.delta_theta_i_rad))
-        shift = shift_F + (Tf / LEVER_FILTER_S) * jnp.min(gate) * (F_axes @ raw - shift_F)
+        shift = shift_F + (Tf / LEVER_FILTER_S) * jnp.min(gate) * (jnp.sum(F_axes * raw[None, :], axis=1) - shift_F)
         # predicted pose for the next frame (used if it is lost): ṗ = v x_d, ẋ_B = ω × x_B
         w_world = heading_angular_velocity(Oy, Oz, x_B)
         x_next = x_B + Tf * jnp.cross(w_world, x_B)
         pred_axis = x_next / jnp.linalg.norm(x_next)
         pred_p = p_meas + Tf * fp.speed_m_s * disturbance_direction(x_B, law.delta_theta_d_rad, law.delta_theta_i_rad)
-        new = FollowState(sensor, s, advance_phase(fs.phase_rad, fp.freq_Hz, Tf), corr, shift, F_axes.T @ shift,
+        new = FollowState(sensor, s, advance_phase(fs.phase_rad, fp.freq_Hz, Tf), corr, shift, jnp.sum(F_axes * shift[:, None], axis=0),
                           d_fast, d_slow, fs.frames + 1, pred_p, pred_axis)
         log = dict(q_steering=jnp.stack(q), measured_position_m=meas.p_m, measured_axis=x_B, delta_correction_rad=corr, valid=meas.valid, Omega_y_cmd=Oy, Omega_z_cmd=Oz, law_weight=out.weight,
                    current_A=clog.current_A, voltage_V=clog.voltage_V, coil_saturated=clog.saturated,
                    coil_scale=clog.scale)
         return (new, fp), cmd, log
 
+    if config.sensor.model == "gaussian":
+        # one batched draw per frame instead of a key split per swimmer (rollout hook)
+        controller.draw_batch = lambda key, n: draw_noise(key, (n,))
     return controller, field_fn
 
 

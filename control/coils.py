@@ -40,7 +40,7 @@ import numpy as np
 import jax
 import jax.numpy as jnp
 
-from helixjax.fields import FieldTable, RotatingField, field_at, rotation_basis
+from helixjax.fields import FieldTable, RotatingField, field_and_rate_at, field_at, rotation_basis
 
 __all__ = [
     "HelmholtzCoils",
@@ -169,7 +169,14 @@ def voltages_V(coils: HelmholtzCoils, current_A, dcurrent_dt_A_s):
 
 
 def field_and_rate(field_fn: Callable, command, t_s):
-    """(B, dB/dt) of a field program at ``t_s`` — forward-mode derivative in time (T, T/s)."""
+    """(B, dB/dt) of a field program at ``t_s`` (T, T/s): the program's own closed form where
+    it has one (``field_fn.and_rate``, or :func:`helixjax.fields.field_and_rate_at` for
+    ``field_at``), else forward mode in time."""
+    if field_fn is field_at:
+        return field_and_rate_at(command, t_s)
+    own = getattr(field_fn, "and_rate", None)
+    if own is not None:
+        return own(command, t_s)
     t = jnp.asarray(t_s, dtype=jnp.result_type(float))
     return jax.jvp(lambda tt: field_fn(command, tt), (t,), (jnp.ones_like(t),))
 

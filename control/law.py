@@ -190,10 +190,13 @@ def _wrap(a):
 def _solve2(G, r, reg):
     """(GᵀG + λ I)⁻¹ Gᵀ r, λ = reg ‖G‖²_F + 1e-300 (closed-form 2×2)."""
     lam = reg * jnp.sum(G * G) + 1e-300
-    A = G.T @ G + lam * jnp.eye(2, dtype=G.dtype)
-    b = G.T @ r
-    det = A[0, 0] * A[1, 1] - A[0, 1] * A[1, 0]
-    return jnp.stack([A[1, 1] * b[0] - A[0, 1] * b[1], A[0, 0] * b[1] - A[1, 0] * b[0]]) / det
+    a00 = G[0, 0] * G[0, 0] + G[1, 0] * G[1, 0] + lam
+    a11 = G[0, 1] * G[0, 1] + G[1, 1] * G[1, 1] + lam
+    a01 = G[0, 0] * G[0, 1] + G[1, 0] * G[1, 1]
+    b0 = G[0, 0] * r[0] + G[1, 0] * r[1]
+    b1 = G[0, 1] * r[0] + G[1, 1] * r[1]
+    det = a00 * a11 - a01 * a01
+    return jnp.stack([a11 * b0 - a01 * b1, a00 * b1 - a01 * b0]) / det
 
 
 def _fallback(params, q, frame, v, smooth):

@@ -11,6 +11,10 @@ angles (θd, θi) of eq. (32).  The roll about the axis is not observed.  Model,
 * dropped frames: with probability ``drop_probability`` the tracker loses the swimmer; the
   last delivered measurement is held and ``valid`` is False (the log's `valid` column).
 
+Randomness: the draws of one frame are a (6[, N]) array (:func:`draw_noise`: five standard
+normals — p, θd, θi — and one uniform for the drop), drawn once per frame for a whole batch
+(the rollout's ``draw_batch`` hook) or from a per-swimmer key; :func:`measure` takes either.
+
 Everything is a pure function of (sensor_state, true_state, key): jit-, vmap- and
 grad-safe (the gradient flows through the held/delayed values; the noise is additive).
 Shapes: one swimmer, position (3,), quaternion (4,); vmap for batches.
@@ -28,7 +32,18 @@ from helixjax.plant import PlantState
 from helixjax.rotations import angles_from_axis, rotate
 
 __all__ = ["SensorConfig", "SensorState", "Measurement", "true_measurement", "init_sensor", "measure",
-           "check_sensor_config"]
+           "check_sensor_config", "draw_noise", "NOISE_SIZE"]
+
+NOISE_SIZE = 6  # draws per swimmer and frame: 3 position + 2 angle normals, 1 drop uniform
+
+
+def draw_noise(key, batch_shape=(), dtype=None):
+    """One frame's draws, shape (6, *batch_shape): rows 0–4 standard normal, row 5 uniform [0, 1)."""
+    dtype = jnp.result_type(float) if dtype is None else dtype
+    kn, ku = jax.random.split(key)
+    z = jax.random.normal(kn, (5, *batch_shape), dtype=dtype)
+    u = jax.random.uniform(ku, (1, *batch_shape), dtype=dtype)
+    return jnp.concatenate([z, u], axis=0)
 
 
 class SensorConfig(NamedTuple):
@@ -110,6 +125,7 @@ def measure(sensor_state: SensorState, true_state: PlantState, key, config: Sens
 
     ``true_state`` is the pose at the current frame; the returned measurement is that of
     ``config.latency_frames`` frames earlier, with noise, or the held one on a drop.
+    ``key``: a PRNG key, or (Gaussian model) this swimmer's (6,) draws of :func:`draw_noise`.
     ``config.model == "camera"``: the pose seen through the two calibrated cameras ``camera``
     (:class:`helixjax.vision.camera_model.CameraParams`: the body projected into both views,
     pixel detection noise, quantisation, degenerate views lost, triangulation back to O_G
@@ -123,15 +139,17 @@ def measure(sensor_state: SensorState, true_state: PlantState, key, config: Sens
         delayed = jax.tree_util.tree_map(lambda b: b[0], sensor_state.buffer)
         buf = jax.tree_util.tree_map(lambda b, v: jnp.concatenate([b[1:], jnp.asarray(v, b.dtype)[None]], axis=0),
                                      sensor_state.buffer, now)
-    kp, ka, kd = jax.random.split(key, 3)
     if config.model == "camera":
+        kp, _, kd = jax.random.split(key, 3)
         return _measure_camera(sensor_state, buf, delayed, kp, kd, config, camera)
     p = delayed.p_m
-    noise_p = config.position_noise_m * jax.random.normal(kp, p.shape, dtype=p.dtype)
-    noise_a = config.angle_noise_rad * jax.random.normal(ka, (2,), dtype=p.dtype)
+    z = key if jnp.issubdtype(jnp.result_type(key), jnp.floating) else draw_noise(key, (), p.dtype)
+    z = z.astype(p.dtype)
+    noise_p = config.position_noise_m * z[:3]
+    noise_a = config.angle_noise_rad * z[3:5]
     td = _wrap(delayed.theta_d_rad + noise_a[0])
     ti = jnp.clip(delayed.theta_i_rad + noise_a[1], -jnp.pi / 2, jnp.pi / 2)
-    dropped = jax.random.uniform(kd) < config.drop_probability
+    dropped = z[5] < config.drop_probability
     last = sensor_state.last
     out = Measurement(
         jnp.where(dropped, last.p_m, p + noise_p),

@@ -61,9 +61,14 @@ second and is kept continuous across frames in the controller memory
        averages to g over a turn and is the least-energy modulation doing so — the
        sinusoidal counterpart of the paper's sign switching.
    g solves the 2 × 2 linear system ⟨P⊥ ω(ψ; g)⟩_ψ = Ω_y y_H + Ω_z z_H, the turn average
-   (8-point uniform rule in ψ, exact for these degree-2 trigonometric polynomials) that
-   includes the uncontrolled y_M part (half of the weight-induced pitch Dᵀ F comes
-   through it).
+   that includes the uncontrolled y_M part (half of the weight-induced pitch Dᵀ F comes
+   through it).  In closed form: a world vector w has magnet coordinates Rᵀw = (x·w,
+   cψ w1 + sψ w2, cψ w2 − sψ w1) (w_j = e_j·w), so the magnet-frame rate is
+   m(ψ) = a_c + cψ (a_c1 + 2 g2 k) + sψ (a_s1 − 2 g1 k) (k = ∂m/∂r_z, g = g1 y_H + g2 z_H),
+   its world transverse part m_y y_M + m_z z_M has harmonics 0–2 only, the turn average is
+   (½(m1_y − m2_z), ½(m2_y + m1_z)) and the system is [[k_z, k_y], [−k_y, k_z]] g = Ω − b,
+   solved in closed form; the wobble below takes the first and second harmonics from the
+   same coefficients (docs/derivations.md, "Model synthesis: closed-form turn averages").
    *Field.*  m × B = m (B_z, 0, −B_x) in M coordinates, so B_z = T_x/m, B_x = −T_z/m; the
    component along m is B_m = √(max_s(B0² − B_x² − B_z², (κ B0)²)) (smooth max; κ = 0.2 keeps
    a restoring stiffness), so |B| ≈ B0 whenever the torque is feasible.
@@ -71,7 +76,7 @@ second and is kept continuous across frames in the controller memory
    roll and B∥ oscillates at f.  The axis is predicted (``predict_axis=True``): its mean
    moves along the commanded steering, x̄(t) = exp((t − t_k) [ω_s]×) x̄_k,
    ω_s = Ω_y y_H + Ω_z z_H, and on top of it the planned wobble δ(ψ) — the integral of
-   the oscillating part of ω(ψ), harmonics 1–3, stored in the command — so that the
+   the oscillating part of ω(ψ), harmonics 1–2 (the only ones), stored in the command — so that the
    field is built around the body's actual predicted axis x = x̄ + δ × x̄; the measured
    axis at t_k is taken to lie on the wobble (x̄_k = x_k − δ(ψ_k) × x_k).  Without the
    prediction the field pulls the axis back towards the stale x_k and the steering
@@ -89,6 +94,7 @@ import numpy as np
 import jax
 import jax.numpy as jnp
 
+from helixjax import kernels as kc
 from helixjax.fields import RotatingField, field_at, rotation_basis
 from helixjax.plant import PlantState
 from helixjax.rotations import cross, dot, matrix_to_quat, quat_exp, rotate
@@ -98,6 +104,7 @@ __all__ = [
     "SynthesisState",
     "ModelFieldCommand",
     "init_synthesis",
+    "model_field_and_rate",
     "advance_phase",
     "smooth_sign",
     "paper_parallel_field",
@@ -113,7 +120,6 @@ __all__ = [
 ]
 
 TWO_PI = 2.0 * jnp.pi
-_N_ROLL = 8  # roll quadrature nodes of the turn average
 _COS_MIN = 0.1  # clamp of cos θi in the heading-roll term tan θi (|θi| ≤ 84°)
 
 
@@ -229,6 +235,16 @@ class ModelFieldCommand(NamedTuple):
     wobble_sin: jnp.ndarray  # (3, 3) planned wobble rotation of the axis, ψ the magnet angle
 
 
+def _mm(A, B):
+    """A @ B as broadcast-multiply-and-sum: under vmap it stays elementwise (fusible) instead
+    of becoming a batched matrix product of 3 × 3 blocks."""
+    return jnp.sum(A[:, :, None] * B[None, :, :], axis=1)
+
+
+def _mv(A, v):
+    return jnp.sum(A * v[None, :], axis=1)
+
+
 def _magnet_rotation(params: SwimmerParams):
     """Q (3, 3): columns = magnet-frame axes (x_B, m̂, x_B × m̂) in body coordinates, and |m|."""
     m = jnp.asarray(params.moment_body_A_m2)
@@ -278,31 +294,68 @@ def _torques(R, g, spin, C, DT, F_w, Td_w):
     return Tx, Tz, R @ (C @ T + d)
 
 
-_HARMONICS = np.arange(1.0, 4.0)  # wobble harmonics n = 1, 2, 3
+_HARMONICS = np.arange(1.0, 3.0)  # wobble harmonics n = 1, 2 (the rate has no higher ones)
 
 
 def _wobble(cos_c, sin_c, psi):
-    """δ(ψ) = Σ_n c_n cos nψ + s_n sin nψ, n = 1..3 (world rotation vector, rad)."""
+    """δ(ψ) = Σ_n c_n cos nψ + s_n sin nψ, n = 1, 2 (world rotation vector, rad)."""
     return cos_c @ jnp.cos(_HARMONICS * psi) + sin_c @ jnp.sin(_HARMONICS * psi)
 
 
+def _k_normalize(v):
+    inv = 1.0 / jnp.sqrt(kc.dot(v, v))
+    return tuple(a * inv for a in v)
+
+
+def _k_basis(x):
+    """(e1, e2) of :func:`helixjax.fields.rotation_basis` on component tuples."""
+    zero = jnp.zeros_like(x[0])
+    a = (-x[1], x[0], zero)  # ẑ × x
+    b = (zero, -x[2], x[1])  # x̂ × x
+    a2, b2 = x[0] * x[0] + x[1] * x[1], x[1] * x[1] + x[2] * x[2]
+    vertical = a2 < 1e-20
+    inv = 1.0 / jnp.sqrt(jnp.where(vertical, b2, a2))
+    e1 = tuple(jnp.where(vertical, bi, ai) * inv for ai, bi in zip(a, b))
+    return e1, kc.cross(x, e1)
+
+
 def _model_field_single(cmd: ModelFieldCommand, t_s):
+    """The field of the frame command at t_s, one swimmer, written on scalar components
+    (kernels.py) so that the node and batch evaluations fuse into one elementwise loop."""
+    col = lambda a: tuple(a[i] for i in range(3))  # noqa: E731
     tau = (t_s - cmd.t0_s) * cmd.predict
-    rot = quat_exp(tau * cmd.omega_steer_rad_s)
-    x_mean = _normalize(rotate(rot, cmd.axis))
+    rot = kc.quat_exp(kc.scale(tau, col(cmd.omega_steer_rad_s)))
+    x_mean = _k_normalize(kc.rotate(rot, col(cmd.axis)))
     psi = cmd.phase0_rad + TWO_PI * cmd.freq_Hz * (t_s - cmd.t0_s) - cmd.lag_rad
-    delta = rotate(rot, _wobble(cmd.wobble_cos, cmd.wobble_sin, psi))
-    x = _normalize(x_mean + cross(delta, x_mean))
-    g = rotate(rot, cmd.torque_steer_N_m)
-    g = g - dot(g, x) * x
-    R, _, _ = _magnet_frame(x, psi)
-    Tx, Tz, _ = _torques(R, g, cmd.spin_rad_s, cmd.mobility_C, cmd.coupling_DT, cmd.force_N, cmd.torque_N_m)
+    c1, s1 = jnp.cos(psi), jnp.sin(psi)
+    c2, s2 = c1 * c1 - s1 * s1, 2.0 * s1 * c1
+    wc, ws = cmd.wobble_cos, cmd.wobble_sin
+    wob = tuple(wc[i, 0] * c1 + wc[i, 1] * c2 + ws[i, 0] * s1 + ws[i, 1] * s2 for i in range(3))
+    delta = kc.rotate(rot, wob)
+    x = _k_normalize(kc.add(x_mean, kc.cross(delta, x_mean)))
+    g = kc.rotate(rot, col(cmd.torque_steer_N_m))
+    g = kc.axpy(-kc.dot(g, x), x, g)
+    e1, e2 = _k_basis(x)
+    yM = kc.add(kc.scale(c1, e1), kc.scale(s1, e2))
+    zM = kc.cross(x, yM)
+    C, DT = cmd.mobility_C, cmd.coupling_DT
+    Td, F = col(cmd.torque_N_m), col(cmd.force_N)
+    Td_m = (kc.dot(x, Td), kc.dot(yM, Td), kc.dot(zM, Td))
+    F_m = (kc.dot(x, F), kc.dot(yM, F), kc.dot(zM, F))
+    d = tuple(C[i, 0] * Td_m[0] + C[i, 1] * Td_m[1] + C[i, 2] * Td_m[2]
+              + DT[i, 0] * F_m[0] + DT[i, 1] * F_m[1] + DT[i, 2] * F_m[2] for i in range(3))
+    rx = cmd.spin_rad_s - d[0]
+    rz = 2.0 * kc.dot(g, zM) - d[2]
+    c11, c13, c31, c33 = C[0, 0], C[0, 2], C[2, 0], C[2, 2]
+    inv_det = 1.0 / (c11 * c33 - c13 * c31)
+    Tx = (c33 * rx - c13 * rz) * inv_det
+    Tz = (c11 * rz - c31 * rx) * inv_det
     m = cmd.moment_A_m2
     Bx, Bz = -Tz / m, Tx / m
     B0 = cmd.amplitude_T
     kappa = 0.2
-    By2 = _smooth_max(B0**2 - Bx**2 - Bz**2, (kappa * B0) ** 2, 0.02 * B0**2)
-    return R @ jnp.stack([Bx, jnp.sqrt(By2), Bz])
+    By = jnp.sqrt(_smooth_max(B0**2 - Bx**2 - Bz**2, (kappa * B0) ** 2, 0.02 * B0**2))
+    return jnp.stack([Bx * x[i] + By * yM[i] + Bz * zM[i] for i in range(3)])
 
 
 def model_field_at(cmd: ModelFieldCommand, t_s):
@@ -311,6 +364,13 @@ def model_field_at(cmd: ModelFieldCommand, t_s):
     if jnp.ndim(cmd.freq_Hz) == 0:
         return _model_field_single(cmd, t_s)
     return jax.vmap(_model_field_single, in_axes=(-1, None), out_axes=-1)(cmd, t_s)
+
+
+def model_field_and_rate(cmd: ModelFieldCommand, t_s):
+    """(B, dB/dt) of :func:`model_field_at` (T, T/s): forward mode in t of the elementwise
+    evaluation (it fuses with the value into one loop)."""
+    t = jnp.asarray(t_s, dtype=jnp.result_type(float))
+    return jax.jvp(lambda tt: model_field_at(cmd, tt), (t,), (jnp.ones_like(t),))
 
 
 def model_field(params: SwimmerParams, x_B, freq_Hz, B0_T, Omega_y_rad_s, Omega_z_rad_s, phase_rad, t_s=0.0, *,
@@ -330,8 +390,8 @@ def model_field(params: SwimmerParams, x_B, freq_Hz, B0_T, Omega_y_rad_s, Omega_
     B0 = jnp.asarray(B0_T, dtype=dtype) + 0.0 * f
     Q, mabs = _magnet_rotation(params)
     _, D, C = _blocks(params)
-    Cm = Q.T @ C @ Q
-    DTm = Q.T @ D.T @ Q
+    Cm = _mm(_mm(Q.T, C), Q)
+    DTm = _mm(_mm(Q.T, D.T), Q)
     if include_force:
         F_w = jnp.asarray(params.disturbance_force_N) - jnp.asarray(params.net_weight_N) * jnp.array([0.0, 0.0, 1.0])
         Td_w = jnp.asarray(params.disturbance_torque_N_m)
@@ -346,34 +406,39 @@ def model_field(params: SwimmerParams, x_B, freq_Hz, B0_T, Omega_y_rad_s, Omega_
     alpha = TWO_PI * f / (axial_mobility(Cm) * mabs * B0)
     alpha = jnp.arcsin(jnp.clip(alpha, -0.999, 0.999))
 
-    psis = TWO_PI * (jnp.arange(_N_ROLL) + 0.5) / _N_ROLL
+    # closed-form turn averages (module docstring): m(ψ) = a_c + cψ a_1 + sψ a_2 in magnet
+    # coordinates, linear in the drift d(ψ) = C Rᵀ T_dist + Dᵀ Rᵀ F and in r_z
+    c11, c13, c31, c33 = Cm[0, 0], Cm[0, 2], Cm[2, 0], Cm[2, 2]
+    inv_det = 1.0 / (c11 * c33 - c13 * c31)
 
-    def mean_transverse(g):
-        def one(psi):
-            R, _, _ = _magnet_frame(x, psi)
-            return _torques(R, g, spin, Cm, DTm, F_w, Td_w)[2]
+    def rate_m(dv, spin_, rz_extra):
+        rx = spin_ - dv[0]
+        rz = rz_extra - dv[2]
+        T = jnp.stack([(c33 * rx - c13 * rz) * inv_det, jnp.zeros_like(rx), (c11 * rz - c31 * rx) * inv_det])
+        return _mv(Cm, T) + dv
 
-        w = jnp.mean(jax.vmap(one)(psis), axis=0)
-        return jnp.stack([dot(w, e1), dot(w, e2)])
+    def parts(w):  # Rᵀ w = P0 + cψ P1 + sψ P2
+        w1, w2 = dot(w, e1), dot(w, e2)
+        z0 = jnp.zeros_like(w1)
+        return (jnp.stack([dot(w, x), z0, z0]), jnp.stack([z0, w1, w2]), jnp.stack([z0, w2, -w1]))
 
-    b = mean_transverse(jnp.zeros(3, dtype=dtype))
-    J = jnp.stack([mean_transverse(e1) - b, mean_transverse(e2) - b], axis=1)
+    PT, PF = parts(Td_w), parts(F_w)
+    dc, d1, d2 = (_mv(Cm, a) + _mv(DTm, b) for a, b in zip(PT, PF))
+    zero = jnp.zeros((), dtype=dtype)
+    a_c, a_1, a_2 = rate_m(dc, spin, zero), rate_m(d1, zero, zero), rate_m(d2, zero, zero)
+    kv = rate_m(jnp.zeros(3, dtype=dtype), zero, jnp.ones((), dtype=dtype))  # ∂m/∂r_z
+    b = jnp.stack([0.5 * (a_1[1] - a_2[2]), 0.5 * (a_2[1] + a_1[2])])
     target = jnp.stack([jnp.asarray(Omega_y_rad_s, dtype=dtype), jnp.asarray(Omega_z_rad_s, dtype=dtype)])
-    coef = jnp.linalg.solve(J, target - b)
-    g = coef[0] * e1 + coef[1] * e2
+    r = target - b
+    kk = kv[1] * kv[1] + kv[2] * kv[2]
+    g1 = (kv[2] * r[0] - kv[1] * r[1]) / kk
+    g2 = (kv[1] * r[0] + kv[2] * r[1]) / kk
+    g = g1 * e1 + g2 * e2
 
     # planned wobble of the axis: δ(ψ) = ∫ (ω⊥(ψ) − ⟨ω⊥⟩) dψ / (2πf), from the harmonics of ω⊥
-    def transverse(psi):
-        R, _, _ = _magnet_frame(x, psi)
-        w = _torques(R, g, spin, Cm, DTm, F_w, Td_w)[2]
-        return w - dot(w, x) * x
-
-    w_nodes = jax.vmap(transverse)(psis)  # (N, 3)
-    w_nodes = w_nodes - jnp.mean(w_nodes, axis=0)
-    cosn = jnp.cos(_HARMONICS[:, None] * psis[None, :])  # (3, N)
-    sinn = jnp.sin(_HARMONICS[:, None] * psis[None, :])
-    a_n = 2.0 / _N_ROLL * (w_nodes.T @ cosn.T)  # (3 comps, 3 harmonics)
-    b_n = 2.0 / _N_ROLL * (w_nodes.T @ sinn.T)
+    m0, m1, m2 = a_c, a_1 + 2.0 * g2 * kv, a_2 - 2.0 * g1 * kv
+    a_n = jnp.stack([m0[1] * e1 + m0[2] * e2, 0.5 * (m1[1] + m2[2]) * e1 + 0.5 * (m1[2] - m2[1]) * e2], axis=1)
+    b_n = jnp.stack([-m0[2] * e1 + m0[1] * e2, 0.5 * (m2[1] - m1[2]) * e1 + 0.5 * (m1[1] + m2[2]) * e2], axis=1)
     rate = TWO_PI * f
     wob_cos = -b_n / (_HARMONICS * rate)
     wob_sin = a_n / (_HARMONICS * rate)

@@ -437,7 +437,10 @@ class Tuner:
                                         float(fp0.law.delta_theta_i_rad)).path
         self.n_frames, self.substeps = n_frames, substeps
         self.n_eval = _eval_frames(s)
-        self.rcfg = RolloutConfig(dt_s=dt, substeps=substeps, n_frames=n_frames, checkpoint=bool(s.checkpoint))
+        # reverse mode: the substeps of each frame are rematerialised, the controller's
+        # residuals kept per frame (rollout's "physics" policy, benchmarks/controller.py)
+        self.rcfg = RolloutConfig(dt_s=dt, substeps=substeps, n_frames=n_frames,
+                                  checkpoint="physics" if s.checkpoint else False)
         self.rcfg_eval = RolloutConfig(dt_s=dt, substeps=substeps, n_frames=self.n_eval)
         self.smooth_cfg = FollowConfig(synthesis=s.synthesis, smooth=True)
         self.true_cfg = FollowConfig(synthesis=s.synthesis, smooth=False)

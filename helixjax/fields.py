@@ -16,6 +16,7 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import numpy as np
+import jax
 import jax.numpy as jnp
 
 from .rotations import cross, dot
@@ -26,6 +27,7 @@ __all__ = [
     "rotating_field",
     "field_table",
     "field_at",
+    "field_and_rate_at",
     "rotation_basis",
 ]
 
@@ -127,6 +129,31 @@ def _compose(phase, amplitude, axis, parallel):
     n = axis / jnp.sqrt(dot(axis, axis))
     e1, e2 = rotation_basis(n)
     return amplitude * (jnp.cos(phase) * e1 + jnp.sin(phase) * e2) + parallel * n
+
+
+def _compose_rate(phase, rate, amplitude, axis, parallel):
+    """(B, dB/dt) of a rotating field with φ̇ = ``rate`` (rad/s) and constant B0, n, B∥."""
+    scal = jnp.broadcast_shapes(jnp.shape(phase), jnp.shape(amplitude), jnp.shape(parallel), jnp.shape(rate))
+    extra = len(scal) - (axis.ndim - 1)
+    if extra > 0:
+        axis = axis.reshape(axis.shape + (1,) * extra)
+    n = axis / jnp.sqrt(dot(axis, axis))
+    e1, e2 = rotation_basis(n)
+    c, s = jnp.cos(phase), jnp.sin(phase)
+    B = amplitude * (c * e1 + s * e2) + parallel * n
+    return B, (amplitude * rate) * (c * e2 - s * e1)
+
+
+def field_and_rate_at(program, t_s):
+    """(B(t), dB/dt) in world coordinates (T, T/s).  A :class:`RotatingField` in closed form,
+    dB/dt = 2πf B0 (cos φ e2 − sin φ e1) (B0, n, B∥ constant); other programs by forward
+    mode in t."""
+    if isinstance(program, RotatingField):
+        phase = program.phase0_rad + 2.0 * jnp.pi * program.freq_Hz * t_s
+        return _compose_rate(phase, 2.0 * jnp.pi * program.freq_Hz, program.amplitude_T, program.axis,
+                             program.parallel_T)
+    t = jnp.asarray(t_s, dtype=jnp.result_type(float))
+    return jax.jvp(lambda tt: field_at(program, tt), (t,), (jnp.ones_like(t),))
 
 
 def field_at(program, t_s):

@@ -30,7 +30,9 @@ from .integrate import INTEGRATORS, NODE_OFFSETS, brownian_kick, noise_factor, p
 from .plant import PlantState, plant_kernel
 from .swimmer import SwimmerParams, mobility_at
 
-__all__ = ["RolloutConfig", "Trajectory", "rollout", "simulate_open_loop", "check_batch", "expand_shared"]
+CHECKPOINT_POLICIES = (False, True, "frame", "physics", "substeps")
+
+__all__ = ["CHECKPOINT_POLICIES", "RolloutConfig", "Trajectory", "rollout", "simulate_open_loop", "check_batch", "expand_shared"]
 
 
 class RolloutConfig(NamedTuple):
@@ -41,7 +43,10 @@ class RolloutConfig(NamedTuple):
     n_frames: int  # number of camera frames
     integrator: str = "rkmk4"  # "rkmk4" (order 4) or "lie_euler" (order 1)
     brownian: bool = False  # thermal noise from params.temperature_K (fluctuation–dissipation)
-    checkpoint: bool = False  # rematerialise each frame in reverse mode (bounded memory)
+    # reverse mode: False keeps every residual; "physics" (or "substeps") rematerialises the
+    # substeps of each frame and keeps the controller's residuals per frame (the cheaper
+    # gradient); True (or "frame") rematerialises whole frames (least memory)
+    checkpoint: bool | str = False
 
     @property
     def frame_period_s(self) -> float:
@@ -64,6 +69,8 @@ def _validate_config(config: RolloutConfig):
         raise ValueError(f"config.dt_s must be > 0 s; got {config.dt_s}")
     if int(config.substeps) < 1 or int(config.n_frames) < 1:
         raise ValueError("config.substeps and config.n_frames must be ≥ 1")
+    if config.checkpoint not in CHECKPOINT_POLICIES:
+        raise ValueError(f"config.checkpoint must be one of {CHECKPOINT_POLICIES}; got {config.checkpoint!r}")
     if config.integrator not in INTEGRATORS:
         raise ValueError(f"config.integrator must be one of {sorted(INTEGRATORS)}; got {config.integrator!r}")
 
@@ -141,7 +148,14 @@ def rollout(
         if len(batch) != 1:
             raise ValueError("closed-loop rollouts take one batch axis (3, N)")
 
+        # a controller may draw its randomness for the whole batch at once
+        # (``controller.draw_batch(key, n)`` → a pytree with a trailing axis n, handed to
+        # each swimmer in place of its key) instead of one key split per swimmer
+        draw = getattr(controller, "draw_batch", None)
+
         def ctrl(c, x, t, k):
+            if draw is not None:
+                return jax.vmap(controller, in_axes=(-1, -1, None, -1), out_axes=-1)(c, x, t, draw(k, n))
             keys = jax.random.split(k, n)
             return jax.vmap(controller, in_axes=(-1, -1, None, 0), out_axes=-1)(c, x, t, keys)
     else:
@@ -193,7 +207,9 @@ def rollout(
         state = physics(state, t, cmd, k_plant)
         return (state, c, cmd), (state, log)
 
-    body = jax.checkpoint(frame) if config.checkpoint else frame
+    if config.checkpoint in ("physics", "substeps"):
+        physics = jax.checkpoint(physics)
+    body = jax.checkpoint(frame) if config.checkpoint in (True, "frame") else frame
     init = (state0, ctrl_state, command)
     if ctrl is not None and command is None:
         # the scan carry needs a command of the right structure: ask once

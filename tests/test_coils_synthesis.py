@@ -286,3 +286,52 @@ def test_model_field_properties(shm):
     # lag: sin α = 2πf / (C∥ m B0) < 1 below step-out
     alpha = float(sy.lag_angle_rad(params, 2.3, info.B0_T))
     assert 0.0 < alpha < math.pi / 2
+
+
+def test_model_synthesis_closed_form_turn_average_and_wobble(shm):
+    """The closed-form turn average and wobble of the model synthesis against a dense
+    ψ quadrature of the magnet-frame rate (with drift from the weight, a disturbance force
+    and a disturbance torque): ⟨P⊥ ω⟩ = Ω_y y_H + Ω_z z_H and the wobble harmonics."""
+    params, info = shm
+    params = params._replace(disturbance_force_N=jnp.array([2e-7, -1e-7, 3e-7]),
+                             disturbance_torque_N_m=jnp.array([1e-10, -2e-10, 1.5e-10]))
+    x = axis_from_angles(0.4, 0.5)
+    f, Oy, Oz = 2.3, 0.17, -0.23
+    cmd = sy.model_field(params, x, f, info.B0_T, Oy, Oz, 0.4, 1.0)
+    e1, e2 = sy.rotation_basis(x)
+    psis = 2 * np.pi * (np.arange(64) + 0.5) / 64
+
+    def transverse(psi):
+        R, _, _ = sy._magnet_frame(x, psi)
+        w = sy._torques(R, cmd.torque_steer_N_m, cmd.spin_rad_s, cmd.mobility_C, cmd.coupling_DT,
+                        cmd.force_N, cmd.torque_N_m)[2]
+        return w - jnp.dot(w, x) * x
+
+    W = np.asarray(jax.vmap(transverse)(jnp.asarray(psis)))  # (64, 3)
+    mean = W.mean(axis=0)
+    np.testing.assert_allclose(mean, np.asarray(Oy * e1 + Oz * e2), rtol=0, atol=1e-12)
+    rate = 2 * np.pi * f
+    for n in (1, 2):
+        a_n = 2 / 64 * W.T @ np.cos(n * psis)
+        b_n = 2 / 64 * W.T @ np.sin(n * psis)
+        np.testing.assert_allclose(np.asarray(cmd.wobble_cos[:, n - 1]), -b_n / (n * rate), rtol=0, atol=1e-12)
+        np.testing.assert_allclose(np.asarray(cmd.wobble_sin[:, n - 1]), a_n / (n * rate), rtol=0, atol=1e-12)
+    a3 = 2 / 64 * W.T @ np.cos(3 * psis)
+    assert np.max(np.abs(a3)) < 1e-12  # no third harmonic: two are the whole wobble
+
+
+def test_field_rate_closed_form_equals_time_derivative(shm):
+    """dB/dt of a rotating field in closed form and of the model command == forward mode in t."""
+    params, info = shm
+    prog = rotating_field(jnp.array([2.0, 3.5]), jnp.array([3e-3, 2e-3]), jnp.array([[1.0, 0.0], [0.2, 0.0], [0.3, 1.0]]),
+                          jnp.array([1e-3, -5e-4]), jnp.array([0.3, 1.2]))
+    t = 0.37
+    B, dB = cl.field_and_rate(field_at, prog, t)
+    Bj, dBj = jax.jvp(lambda tt: field_at(prog, tt), (jnp.asarray(t),), (jnp.asarray(1.0),))
+    np.testing.assert_allclose(B, Bj, rtol=0, atol=1e-15)
+    np.testing.assert_allclose(dB, dBj, rtol=0, atol=1e-13)
+    cmd = sy.model_field(params, axis_from_angles(0.3, 0.6), 2.3, info.B0_T, 0.2, -0.1, 0.4, 1.0)
+    B, dB = sy.model_field_and_rate(cmd, 1.013)
+    h = 1e-6
+    fd = (sy.model_field_at(cmd, 1.013 + h) - sy.model_field_at(cmd, 1.013 - h)) / (2 * h)
+    np.testing.assert_allclose(dB, fd, rtol=0, atol=1e-7 * float(jnp.max(jnp.abs(dB))))
