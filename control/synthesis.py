@@ -94,7 +94,6 @@ import numpy as np
 import jax
 import jax.numpy as jnp
 
-from helixjax import kernels as kc
 from helixjax.fields import RotatingField, field_at, rotation_basis
 from helixjax.plant import PlantState
 from helixjax.rotations import cross, dot, matrix_to_quat, quat_exp, rotate
@@ -302,60 +301,25 @@ def _wobble(cos_c, sin_c, psi):
     return cos_c @ jnp.cos(_HARMONICS * psi) + sin_c @ jnp.sin(_HARMONICS * psi)
 
 
-def _k_normalize(v):
-    inv = 1.0 / jnp.sqrt(kc.dot(v, v))
-    return tuple(a * inv for a in v)
-
-
-def _k_basis(x):
-    """(e1, e2) of :func:`helixjax.fields.rotation_basis` on component tuples."""
-    zero = jnp.zeros_like(x[0])
-    a = (-x[1], x[0], zero)  # ẑ × x
-    b = (zero, -x[2], x[1])  # x̂ × x
-    a2, b2 = x[0] * x[0] + x[1] * x[1], x[1] * x[1] + x[2] * x[2]
-    vertical = a2 < 1e-20
-    inv = 1.0 / jnp.sqrt(jnp.where(vertical, b2, a2))
-    e1 = tuple(jnp.where(vertical, bi, ai) * inv for ai, bi in zip(a, b))
-    return e1, kc.cross(x, e1)
-
-
 def _model_field_single(cmd: ModelFieldCommand, t_s):
-    """The field of the frame command at t_s, one swimmer, written on scalar components
-    (kernels.py) so that the node and batch evaluations fuse into one elementwise loop."""
-    col = lambda a: tuple(a[i] for i in range(3))  # noqa: E731
+    # (the 3 × 3 products are kept: written on scalar components, the node × batch
+    # evaluation under the forward-mode dB/dt compiled to a program ~100× slower)
     tau = (t_s - cmd.t0_s) * cmd.predict
-    rot = kc.quat_exp(kc.scale(tau, col(cmd.omega_steer_rad_s)))
-    x_mean = _k_normalize(kc.rotate(rot, col(cmd.axis)))
+    rot = quat_exp(tau * cmd.omega_steer_rad_s)
+    x_mean = _normalize(rotate(rot, cmd.axis))
     psi = cmd.phase0_rad + TWO_PI * cmd.freq_Hz * (t_s - cmd.t0_s) - cmd.lag_rad
-    c1, s1 = jnp.cos(psi), jnp.sin(psi)
-    c2, s2 = c1 * c1 - s1 * s1, 2.0 * s1 * c1
-    wc, ws = cmd.wobble_cos, cmd.wobble_sin
-    wob = tuple(wc[i, 0] * c1 + wc[i, 1] * c2 + ws[i, 0] * s1 + ws[i, 1] * s2 for i in range(3))
-    delta = kc.rotate(rot, wob)
-    x = _k_normalize(kc.add(x_mean, kc.cross(delta, x_mean)))
-    g = kc.rotate(rot, col(cmd.torque_steer_N_m))
-    g = kc.axpy(-kc.dot(g, x), x, g)
-    e1, e2 = _k_basis(x)
-    yM = kc.add(kc.scale(c1, e1), kc.scale(s1, e2))
-    zM = kc.cross(x, yM)
-    C, DT = cmd.mobility_C, cmd.coupling_DT
-    Td, F = col(cmd.torque_N_m), col(cmd.force_N)
-    Td_m = (kc.dot(x, Td), kc.dot(yM, Td), kc.dot(zM, Td))
-    F_m = (kc.dot(x, F), kc.dot(yM, F), kc.dot(zM, F))
-    d = tuple(C[i, 0] * Td_m[0] + C[i, 1] * Td_m[1] + C[i, 2] * Td_m[2]
-              + DT[i, 0] * F_m[0] + DT[i, 1] * F_m[1] + DT[i, 2] * F_m[2] for i in range(3))
-    rx = cmd.spin_rad_s - d[0]
-    rz = 2.0 * kc.dot(g, zM) - d[2]
-    c11, c13, c31, c33 = C[0, 0], C[0, 2], C[2, 0], C[2, 2]
-    inv_det = 1.0 / (c11 * c33 - c13 * c31)
-    Tx = (c33 * rx - c13 * rz) * inv_det
-    Tz = (c11 * rz - c31 * rx) * inv_det
+    delta = rotate(rot, _wobble(cmd.wobble_cos, cmd.wobble_sin, psi))
+    x = _normalize(x_mean + cross(delta, x_mean))
+    g = rotate(rot, cmd.torque_steer_N_m)
+    g = g - dot(g, x) * x
+    R, _, _ = _magnet_frame(x, psi)
+    Tx, Tz, _ = _torques(R, g, cmd.spin_rad_s, cmd.mobility_C, cmd.coupling_DT, cmd.force_N, cmd.torque_N_m)
     m = cmd.moment_A_m2
     Bx, Bz = -Tz / m, Tx / m
     B0 = cmd.amplitude_T
     kappa = 0.2
-    By = jnp.sqrt(_smooth_max(B0**2 - Bx**2 - Bz**2, (kappa * B0) ** 2, 0.02 * B0**2))
-    return jnp.stack([Bx * x[i] + By * yM[i] + Bz * zM[i] for i in range(3)])
+    By2 = _smooth_max(B0**2 - Bx**2 - Bz**2, (kappa * B0) ** 2, 0.02 * B0**2)
+    return R @ jnp.stack([Bx, jnp.sqrt(By2), Bz])
 
 
 def model_field_at(cmd: ModelFieldCommand, t_s):
@@ -367,10 +331,19 @@ def model_field_at(cmd: ModelFieldCommand, t_s):
 
 
 def model_field_and_rate(cmd: ModelFieldCommand, t_s):
-    """(B, dB/dt) of :func:`model_field_at` (T, T/s): forward mode in t of the elementwise
-    evaluation (it fuses with the value into one loop)."""
+    """(B, dB/dt) of :func:`model_field_at` (T, T/s): forward mode in t per swimmer (the
+    jvp inside the batch map: ~2.5× cheaper than the jvp of the batched evaluation)."""
     t = jnp.asarray(t_s, dtype=jnp.result_type(float))
-    return jax.jvp(lambda tt: model_field_at(cmd, tt), (t,), (jnp.ones_like(t),))
+
+    def one(c):
+        return jax.jvp(lambda tt: _model_field_single(c, tt), (t,), (jnp.ones_like(t),))
+
+    if jnp.ndim(cmd.freq_Hz) == 0:
+        return one(cmd)
+    return jax.vmap(one, in_axes=-1, out_axes=-1)(cmd)
+
+
+model_field_at.and_rate = model_field_and_rate  # used by coils.field_and_rate
 
 
 def model_field(params: SwimmerParams, x_B, freq_Hz, B0_T, Omega_y_rad_s, Omega_z_rad_s, phase_rad, t_s=0.0, *,
