@@ -76,11 +76,13 @@ rollout changes by < 1 µm, docs/tuning.md).  Memory: ``RolloutConfig(checkpoint
 rematerialises each camera frame in the reverse pass; :func:`estimate_grad_bytes` checks a
 run against the available RAM before compiling.
 
-Gradient modes: ``grad_mode="forward"`` (default) — forward mode with the P tangents
-batched in one program (jacfwd: the primal once, the tangent ops on (P, N) arrays); memory
-independent of the horizon; on this CPU it compiles ~30 s faster than reverse mode and runs
-on par with it (benchmarks/tune_gradient.py, docs/tuning.md); ``grad_mode="reverse"`` — value_and_grad
-through the checkpointed rollout (cost independent of P; the choice for many parameters).
+Gradient modes: ``grad_mode="reverse"`` (default) — value_and_grad through the rollout with
+the substeps of each frame rematerialised and the controller's residuals kept per frame
+(RolloutConfig(checkpoint="physics")); cost independent of P; measured with the lean
+controller (benchmarks/controller.py, batch 4, 10 s): 1.21 s per gradient against 1.42 s
+for forward mode, and a compile of 84 s against 163 s; ``grad_mode="forward"`` — forward
+mode with the P tangents batched in one program (jacfwd: the primal once, the tangent ops
+on (P, N) arrays); memory independent of the horizon.
 """
 
 from __future__ import annotations
@@ -128,7 +130,7 @@ class TuneSettings(NamedTuple):
     disturbance_frac: float = 0.02  # max |F_dist| / net weight
     heldout_chunks: int = 2  # held-out scenarios = heldout_chunks × batch (other seed)
     random_search_factor: float = math.log(3.0)  # kd log-uniform ×/÷ e^factor around the start, ζ uniform in the box
-    grad_mode: str = "forward"  # "forward" (batched tangents; shorter compile here) or "reverse"
+    grad_mode: str = "reverse"  # "reverse" (substeps rematerialised; faster here) or "forward" (batched tangents)
     checkpoint: bool = True
     dt_s: float | None = None  # physics step; None: dt_scale × the preset's recommended
     memory_fraction: float = 0.5  # estimated peak must stay below this fraction of available RAM
