@@ -221,3 +221,45 @@ def test_field_planned_per_frame_equals_field_inside_the_steps(integrator):
         p, q = step(i * dt, p, q)
     np.testing.assert_allclose(np.stack(p), tr.position_m[-1], rtol=0, atol=1e-15)
     np.testing.assert_allclose(np.stack(q), tr.quat[-1], rtol=0, atol=1e-13)
+
+
+def test_checkpoint_policies_give_the_same_gradient(shm):
+    """Reverse mode through a closed loop: no checkpoint, whole frames rematerialised and the
+    substeps rematerialised (controller residuals kept) give one gradient; a bad policy is a
+    clear error."""
+    params, prog, _ = _loss_setup(shm, T=0.2)
+
+    def controller(c, state, t, key):  # a field axis that follows the swimmer's position
+        cmd = prog._replace(axis=prog.axis + c * state.position_m)
+        return c, cmd, None
+
+    def loss(gain, policy):
+        cfg = RolloutConfig(dt_s=4e-3, substeps=5, n_frames=5, checkpoint=policy)
+        tr = rollout(params, _state(), cfg, controller=controller, ctrl_state=gain, command=prog)
+        return jnp.sum(tr.position_m[-1] ** 2) * 1e6
+
+    g0 = jax.jit(jax.grad(lambda c: loss(c, False)))(30.0)
+    assert np.isfinite(float(g0)) and float(g0) != 0.0
+    for policy in (True, "physics"):
+        g = jax.jit(jax.grad(lambda c: loss(c, policy)))(30.0)
+        assert float(g) == pytest.approx(float(g0), rel=1e-12)
+    with pytest.raises(ValueError, match="checkpoint"):
+        loss(30.0, "everything")
+
+
+def test_batched_draw_hook_hands_each_swimmer_its_column(shm):
+    """controller.draw_batch(key, n): one draw per frame for the batch, swimmer i gets column i."""
+    params, prog, _ = _loss_setup(shm, T=0.1)
+    n = 3
+
+    def controller(c, state, t, z):
+        return c, prog, dict(z=z)
+
+    controller.draw_batch = lambda key, m: jax.random.normal(key, (2, m))
+    cfg = RolloutConfig(dt_s=4e-3, substeps=2, n_frames=3)
+    tr = rollout(params, _state(n), cfg, controller=controller, ctrl_state=jnp.zeros(n), command=prog,
+                 key=jax.random.PRNGKey(5))
+    assert tr.log["z"].shape == (3, 2, n)
+    k_frame = jax.random.fold_in(jax.random.PRNGKey(5), 1)
+    k_ctrl, _ = jax.random.split(k_frame)
+    np.testing.assert_array_equal(tr.log["z"][1], jax.random.normal(k_ctrl, (2, n)))
