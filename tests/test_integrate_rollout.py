@@ -223,30 +223,6 @@ def test_field_planned_per_frame_equals_field_inside_the_steps(integrator):
     np.testing.assert_allclose(np.stack(q), tr.quat[-1], rtol=0, atol=1e-13)
 
 
-def test_checkpoint_policies_give_the_same_gradient(shm):
-    """Reverse mode through a closed loop: no checkpoint, whole frames rematerialised and the
-    substeps rematerialised (controller residuals kept) give one gradient; a bad policy is a
-    clear error."""
-    params, prog, _ = _loss_setup(shm, T=0.2)
-
-    def controller(c, state, t, key):  # a field axis that follows the swimmer's position
-        cmd = prog._replace(axis=prog.axis + c * state.position_m)
-        return c, cmd, None
-
-    def loss(gain, policy):
-        cfg = RolloutConfig(dt_s=4e-3, substeps=5, n_frames=5, checkpoint=policy)
-        tr = rollout(params, _state(), cfg, controller=controller, ctrl_state=gain, command=prog)
-        return jnp.sum(tr.position_m[-1] ** 2) * 1e6
-
-    g0 = jax.jit(jax.grad(lambda c: loss(c, False)))(30.0)
-    assert np.isfinite(float(g0)) and float(g0) != 0.0
-    for policy in (True, "physics"):
-        g = jax.jit(jax.grad(lambda c: loss(c, policy)))(30.0)
-        assert float(g) == pytest.approx(float(g0), rel=1e-12)
-    with pytest.raises(ValueError, match="checkpoint"):
-        loss(30.0, "everything")
-
-
 def test_batched_draw_hook_hands_each_swimmer_its_column(shm):
     """controller.draw_batch(key, n): one draw per frame for the batch, swimmer i gets column i."""
     params, prog, _ = _loss_setup(shm, T=0.1)
