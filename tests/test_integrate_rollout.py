@@ -233,8 +233,7 @@ def test_batched_draw_hook_hands_each_swimmer_its_column(shm):
 
     controller.draw_batch = lambda key, m: jax.random.normal(key, (2, m))
     cfg = RolloutConfig(dt_s=4e-3, substeps=2, n_frames=3)
-    tr = rollout(params, _state(n), cfg, controller=controller, ctrl_state=jnp.zeros(n), command=prog,
-                 key=jax.random.PRNGKey(5))
+    tr = rollout(params, _state(n), cfg, controller=controller, ctrl_state=jnp.zeros(n), key=jax.random.PRNGKey(5))
     assert tr.log["z"].shape == (3, 2, n)
     k_frame = jax.random.fold_in(jax.random.PRNGKey(5), 1)
     k_ctrl, _ = jax.random.split(k_frame)
