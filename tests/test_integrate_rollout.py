@@ -221,3 +221,20 @@ def test_field_planned_per_frame_equals_field_inside_the_steps(integrator):
         p, q = step(i * dt, p, q)
     np.testing.assert_allclose(np.stack(p), tr.position_m[-1], rtol=0, atol=1e-15)
     np.testing.assert_allclose(np.stack(q), tr.quat[-1], rtol=0, atol=1e-13)
+
+
+def test_batched_draw_hook_hands_each_swimmer_its_column(shm):
+    """controller.draw_batch(key, n): one draw per frame for the batch, swimmer i gets column i."""
+    params, prog, _ = _loss_setup(shm, T=0.1)
+    n = 3
+
+    def controller(c, state, t, z):
+        return c, prog, dict(z=z)
+
+    controller.draw_batch = lambda key, m: jax.random.normal(key, (2, m))
+    cfg = RolloutConfig(dt_s=4e-3, substeps=2, n_frames=3)
+    tr = rollout(params, _state(n), cfg, controller=controller, ctrl_state=jnp.zeros(n), key=jax.random.PRNGKey(5))
+    assert tr.log["z"].shape == (3, 2, n)
+    k_frame = jax.random.fold_in(jax.random.PRNGKey(5), 1)
+    k_ctrl, _ = jax.random.split(k_frame)
+    np.testing.assert_array_equal(tr.log["z"][1], jax.random.normal(k_ctrl, (2, n)))
