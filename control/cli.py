@@ -42,6 +42,8 @@ def register(sub) -> None:
                         "'camera' (the swimmer projected into the calibrated views of --cameras, pixel noise, "
                         "lost frames when the axis faces a camera, triangulated back)")
     p.add_argument("--cameras", default=None, help="cameras.json (from `helixjax calibrate`) for --sensing camera")
+    p.add_argument("--camera-rate-Hz", type=float, default=None,
+                   help="camera frames (= controller updates) per second (default: the preset's, 25 Hz)")
     p.add_argument("--out", default="out/follow", help="output folder")
     p.set_defaults(func=_main)
 
@@ -56,9 +58,10 @@ def _main(args) -> int:
     s, _ = run_follow(args.path, args.preset, args.plant, args.open_loop, args.batch, args.seed, args.out,
                       args.synthesis, args.model, args.gains, args.duration_s, args.freq_Hz, on_path=args.on_path,
                       start_offset_m=args.start_offset_m, start_heading_rad=args.start_heading_rad,
-                      sensing=args.sensing, cameras=args.cameras)
+                      sensing=args.sensing, cameras=args.cameras, camera_rate_Hz=args.camera_rate_Hz)
     keys = [k for k in s if k.startswith("rms_") or k.startswith("measured_rms_d")] + [
-        "swimmers_in_steady_part", "converged_fraction", "nan_swimmers", "wall_s"]
+        "swimmers_in_steady_part", "converged_fraction", "nan_swimmers", "wall_s"] + [
+        k for k in ("brownian_floor_m", "rms_distance_over_brownian_floor") if k in s]
     print(json.dumps({k: s[k] for k in keys}, indent=2))
     if s.get("steady_frames", 1) == 0:
         print("warning: no swimmer reached the steady part of the path (arc length ≥ half the path) within the "

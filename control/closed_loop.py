@@ -64,6 +64,8 @@ class FollowParams(NamedTuple):
     reference_offset_m: jnp.ndarray = 0.0  # ℓ: the steering point is p_c = p_OG + ℓ x_B
     lever_m: jnp.ndarray = 0.0  # Δ: the chosen point p_c + Δ x_B is to lie on the user's reference
     camera: object = None  # CameraParams of helixjax.vision.camera_model for sensor.model == "camera"
+    length_scale: jnp.ndarray = 1.0  # σ_L of helixjax.scale: the loop's internal lengths (ADAPT_*_M) × σ_L
+    time_scale: jnp.ndarray = 1.0  # σ_T: the loop's internal times (ADAPT_*_S, LEVER_FILTER_S) × σ_T
 
 
 def centre_of_mobility_offset_m(model: SwimmerParams):
@@ -177,16 +179,17 @@ def make_follow_controller(path, config: FollowConfig, frame_period_s: float, co
         # d̄ the distances low-passed over 0.5 s and 2 s (their difference ≈ 1.5 s · ḋ): no
         # update while converging (no wind-up), nor far from the path.
         d = jnp.stack([q.d_y, q.d_z])
-        a_fast, a_slow = Tf / (Tf + ADAPT_FAST_S), Tf / (Tf + ADAPT_SLOW_S)
+        sL, sT = fp.length_scale, fp.time_scale  # the paper swimmer's constants carried to this one
+        a_fast, a_slow = Tf / (Tf + ADAPT_FAST_S * sT), Tf / (Tf + ADAPT_SLOW_S * sT)
         first = fs.frames == 0
         d_fast = jnp.where(first, d, fs.d_fast_m + a_fast * (d - fs.d_fast_m))
         d_slow = jnp.where(first, d, fs.d_slow_m + a_slow * (d - fs.d_slow_m))
-        steady = 1.0 / (1.0 + ((d_fast - d_slow) / ADAPT_GATE_M) ** 4) / (1.0 + (d / ADAPT_FAR_M) ** 4)
-        gate = steady * meas.valid * (fs.frames * Tf >= ADAPT_WARMUP_S)
+        steady = 1.0 / (1.0 + ((d_fast - d_slow) / (ADAPT_GATE_M * sL)) ** 4) / (1.0 + (d / (ADAPT_FAR_M * sL)) ** 4)
+        gate = steady * meas.valid * (fs.frames * Tf >= ADAPT_WARMUP_S * sT)
         step = fp.adapt_rate_per_m_s * Tf * d * gate
         corr = jnp.clip(corr - step, -DELTA_CORRECTION_MAX_RAD, DELTA_CORRECTION_MAX_RAD)
         raw = fp.lever_m * (x_B - axis_from_disturbance(frame.x_F, fp.law.delta_theta_d_rad, fp.law.delta_theta_i_rad))
-        shift = shift_F + (Tf / LEVER_FILTER_S) * jnp.min(gate) * (F_axes @ raw - shift_F)
+        shift = shift_F + (Tf / (LEVER_FILTER_S * sT)) * jnp.min(gate) * (F_axes @ raw - shift_F)
         # predicted pose for the next frame (used if it is lost): ṗ = v x_d, ẋ_B = ω × x_B
         w_world = heading_angular_velocity(Oy, Oz, x_B)
         x_next = x_B + Tf * jnp.cross(w_world, x_B)

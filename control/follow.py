@@ -6,12 +6,20 @@ Reference paths (the paper's three, in simulation, mm scale of its Fig. 6):
 * ``helix``: radius 20 mm, pitch 30 mm, 1 turn about the vertical;
 * ``sinusoid``: amplitude 8 mm, wavelength 40 mm, 80 mm along a direction inclined 10°.
 
+Any swimmer (``--preset abf``, the micro swimmer): the paths, starts, gains, camera noise
+and tolerances are the paper's carried to the swimmer by :mod:`helixjax.scale` — lengths ×
+σ_L (body length against the paper's 20 mm), times × σ_T (body-length travel time against
+the paper's 6.7 s); for ``abf`` the line is 100 µm long, starts 6 µm off, the camera noise
+0.06 µm, and Brownian motion is on in the plant; the summary then gives the Brownian floor
+(the RMS distance a perfect controller acting once per camera frame would leave) and the
+run's RMS distance against it.
+
 Which point: the body point put on the path is ``--on-path`` — by default the tracked point
 (O_G, what the cameras and a log report); the controller steers the centre of mobility along
 a displaced path so that this point lies on the reference (docs/derivations.md, "The chosen
 point on the path").  Every figure below is that point's.
 
-Each swimmer's point starts 5 mm off the path with a 30° heading error (randomised in
+Each swimmer's point starts 5 mm (× σ_L) off the path with a 30° heading error (randomised in
 direction per swimmer; ``--start-offset-m``/``--start-heading-rad`` draw uniform random starts
 up to those bounds), at the field frequency 2.3 Hz, with the camera model's noise and latency
 (``--sensing camera --cameras cameras.json``: the calibrated views).  The summary reports the
@@ -34,6 +42,8 @@ from typing import NamedTuple
 
 import numpy as np
 
+from helixjax.scale import swimmer_scale
+
 from .on_path import describe_point, on_path_setup
 
 __all__ = ["PAPER_PATHS", "make_path", "default_follow_params", "run_follow", "summarize_errors"]
@@ -48,33 +58,54 @@ CLOSED_LOOP_DT_SCALE = 4.0
 STEADY_FROM = 0.5  # steady part: arc length ≥ half the path (convergence from 5 mm takes ~4 length scales)
 
 
-def make_path(name: str):
-    """One of the paper's three reference paths (module docstring)."""
+def make_path(name: str, length_scale: float = 1.0):
+    """One of the paper's three reference paths (module docstring), every length × σ_L
+    (``length_scale``, :mod:`helixjax.scale`; 1 = the paper's mm-scale paths)."""
     from helixjax import paths
 
+    k = float(length_scale)
+    if not (math.isfinite(k) and k > 0):
+        raise ValueError(f"length_scale must be > 0; got {length_scale!r}")
     if name == "line":
-        return paths.line((0.0, 0.0, 0.0), (1.0, 0.2, 0.1), 0.08)
+        return paths.line((0.0, 0.0, 0.0), (1.0, 0.2, 0.1), 0.08 * k)
     if name == "helix":
-        return paths.helix((0.0, 0.0, 0.0), 0.020, 0.030, 1.0)
+        return paths.helix((0.0, 0.0, 0.0), 0.020 * k, 0.030 * k, 1.0)
     if name == "sinusoid":
         d = (math.cos(math.radians(10.0)), 0.0, math.sin(math.radians(10.0)))
-        return paths.inclined_sinusoid((0.0, 0.0, 0.0), d, 0.008, 0.040, 0.080)
+        return paths.inclined_sinusoid((0.0, 0.0, 0.0), d, 0.008 * k, 0.040 * k, 0.080 * k)
     raise ValueError(f"--path must be one of {PAPER_PATHS}; got {name!r}")
 
 
 class Gains(NamedTuple):
+    """Gains of the law (25)–(29): critically damped with a 4 mm length scale (the paper's swimmer)."""
+
     kd1_per_m2: float = 1.0 / 0.004**2
     kt1_per_m: float = 2.0 / 0.004
     kd2_per_m2: float = 1.0 / 0.004**2
     kt2_per_m: float = 2.0 / 0.004
     lam_T_s_per_rad: float | None = None  # None: λ* of synthesis.paper_gain_T_s_per_rad
 
+    def scaled(self, length_scale: float) -> "Gains":
+        """The same loop for a swimmer σ_L times the paper's (kd/σ_L², kt/σ_L; helixjax.scale)."""
+        k = float(length_scale)
+        return self._replace(kd1_per_m2=self.kd1_per_m2 / k**2, kt1_per_m=self.kt1_per_m / k,
+                             kd2_per_m2=self.kd2_per_m2 / k**2, kt2_per_m=self.kt2_per_m / k)
+
 
 def default_follow_params(model_params, info, freq_Hz=None, gains: Gains = Gains(), delta_theta_i_rad=None,
-                          delta_theta_d_rad=0.0, omega_max_rad_s=2.0, adapt_rate_per_m_s=30.0):
+                          delta_theta_d_rad=0.0, omega_max_rad_s=2.0, adapt_rate_per_m_s=30.0, scale=None):
     """FollowParams for a swimmer model: gains (critically damped, 4 mm length scale),
     compensation inclination from the model at the frequency, nominal speed |v| of the model
-    spinning synchronously at f about the held axis (open_loop.nominal_velocity)."""
+    spinning synchronously at f about the held axis (open_loop.nominal_velocity).
+
+    ``scale``: a :class:`helixjax.scale.SwimmerScale` (default: the paper's, σ = 1).  The
+    rate bound Ω_max (``omega_max_rad_s`` is the paper swimmer's) scales by 1/σ_T, the
+    adaptation rate γ by 1/(σ_L σ_T), the climb bound's gain by 1/σ_L and the loop's internal
+    lengths and times (FollowParams.length_scale, .time_scale) with it; ``gains`` are taken
+    as given (scale them with :meth:`Gains.scaled`)."""
+    from helixjax.scale import SwimmerScale
+
+    sc = SwimmerScale() if scale is None else scale
     import jax.numpy as jnp
 
     from helixjax import presets
@@ -89,7 +120,9 @@ def default_follow_params(model_params, info, freq_Hz=None, gains: Gains = Gains
         raise ValueError(f"--freq-Hz {f} Hz must be in (0, step-out {fso:.3g} Hz) for this swimmer and B0 = {info.B0_T} T")
     di = float(presets.hold_inclination_rad(model_params, f)) if delta_theta_i_rad is None else float(delta_theta_i_rad)
     law = make_gains(gains.kd1_per_m2, gains.kt1_per_m, gains.kd2_per_m2, gains.kt2_per_m,
-                     delta_theta_i_rad=di, delta_theta_d_rad=delta_theta_d_rad, omega_max_rad_s=omega_max_rad_s)
+                     delta_theta_i_rad=di, delta_theta_d_rad=delta_theta_d_rad,
+                     omega_max_rad_s=omega_max_rad_s / sc.time, u1_smooth_m_s=1e-4 * sc.speed,
+                     climb_gain_per_m=1000.0 / sc.length)
     # total speed along x_d: the model's roll-averaged velocity spinning at f about the held axis
     from .open_loop import nominal_velocity
 
@@ -101,7 +134,9 @@ def default_follow_params(model_params, info, freq_Hz=None, gains: Gains = Gains
     from .closed_loop import centre_of_mobility_offset_m
 
     return FollowParams(law, jnp.asarray(f), jnp.asarray(info.B0_T), jnp.asarray(lam), jnp.asarray(v), model_params,
-                        jnp.asarray(float(adapt_rate_per_m_s)), jnp.asarray(centre_of_mobility_offset_m(model_params)))
+                        jnp.asarray(float(adapt_rate_per_m_s) / (sc.length * sc.time)),
+                        jnp.asarray(centre_of_mobility_offset_m(model_params)),
+                        length_scale=jnp.asarray(sc.length), time_scale=jnp.asarray(sc.time))
 
 
 def initial_states(path, n, rng, offset_m=5e-3, heading_error_rad=math.radians(30.0), delta_theta_i_rad=0.0,
@@ -130,14 +165,17 @@ def initial_states(path, n, rng, offset_m=5e-3, heading_error_rad=math.radians(3
 CONVERGED_TOL_M = 0.5e-3
 
 
-def convergence_counts(q, L_m, tol_m=CONVERGED_TOL_M):
+STEADY_END_MARGIN_M = 2e-3  # the steady part ends this far before the path's end (× σ_L)
+
+
+def convergence_counts(q, L_m, tol_m=CONVERGED_TOL_M, end_margin_m=STEADY_END_MARGIN_M):
     """``(swimmers_in_steady_part, converged)`` for errors ``q`` (T, 5, N): a swimmer is in the
     steady part once its arc length reaches STEADY_FROM · L; it has converged when its distance
     |d| stays below ``tol_m`` over the second half of its frames in the steady part (the end
     of the run, before it leaves the path's end)."""
     s = q[:, 0]
     dist = np.hypot(q[:, 1], q[:, 3])
-    steady = (s >= STEADY_FROM * L_m) & (s <= L_m - 2e-3)
+    steady = (s >= STEADY_FROM * L_m) & (s <= L_m - end_margin_m)
     reached = np.asarray(s.max(axis=0) >= STEADY_FROM * L_m)
     ok = np.zeros(q.shape[-1], dtype=bool)
     for i in np.nonzero(reached & steady.any(axis=0))[0]:
@@ -147,10 +185,10 @@ def convergence_counts(q, L_m, tol_m=CONVERGED_TOL_M):
     return int(reached.sum()), int(ok.sum())
 
 
-def summarize_errors(q, L_m, prefix=""):
+def summarize_errors(q, L_m, prefix="", end_margin_m=STEADY_END_MARGIN_M):
     """Table 2 measures over the steady part; ``q`` an (T, 5, N) array (s, d_y, θde, d_z, θie)."""
     s = q[:, 0]
-    steady = (s >= STEADY_FROM * L_m) & (s <= L_m - 2e-3)
+    steady = (s >= STEADY_FROM * L_m) & (s <= L_m - end_margin_m)
     out = {}
     for name, k in (("d_y_m", 1), ("d_z_m", 3), ("theta_de_rad", 2), ("theta_ie_rad", 4)):
         vals = q[:, k][steady]
@@ -163,7 +201,7 @@ def summarize_errors(q, L_m, prefix=""):
 def run_follow(path_name="line", preset="shm", plant="magnetic", open_loop=False, batch=4, seed=0, out="out/follow",
                synthesis="model", model_file=None, gains_file=None, duration_s=None, freq_Hz=None,
                plant_overrides=None, progress=True, write=True, plant_params_fn=None, on_path="tracked",
-               start_offset_m=None, start_heading_rad=None, sensing="gaussian", cameras=None):
+               start_offset_m=None, start_heading_rad=None, sensing="gaussian", cameras=None, camera_rate_Hz=None):
     """Run the follow job; returns ``(summary, arrays)`` (see module docstring).
 
     ``plant_params_fn``: optional ``SwimmerParams -> SwimmerParams`` applied to the simulated
@@ -173,6 +211,8 @@ def run_follow(path_name="line", preset="shm", plant="magnetic", open_loop=False
     errors, the summary and the figure are that point's, on the reference path.
     ``start_offset_m``, ``start_heading_rad``: random starts, offset U(0, max) off the path and
     heading error U(0, max) to a random side (default: 5 mm and 30° for every swimmer).
+    ``camera_rate_Hz``: frames (measurements and controller calls) per second; default the
+    preset's ``camera_rate_Hz`` (25 Hz for shm and abf).
     ``sensing``: "gaussian" (control.sensing's noise) or "camera" (the swimmer seen through the
     calibrated cameras of ``cameras`` = cameras.json, helixjax.vision.camera_model).
     """
@@ -193,12 +233,16 @@ def run_follow(path_name="line", preset="shm", plant="magnetic", open_loop=False
         raise ValueError(f"--plant must be 'magnetic' or 'kinematic'; got {plant!r}")
     if batch < 1:
         raise ValueError(f"--batch must be ≥ 1; got {batch}")
-    for nm, v, hi in (("--start-offset-m", start_offset_m, 0.05), ("--start-heading-rad", start_heading_rad, 3.0)):
-        if v is not None and not (math.isfinite(v) and 0.0 <= v <= hi):
-            raise ValueError(f"{nm} must be a finite number in [0, {hi}]; got {v!r}")
-    path = make_path(path_name)
-    L = float(paths.length_m(path))
     true_params, info = presets.preset(preset, **(plant_overrides or {}))
+    fr = float(info.camera_rate_Hz if camera_rate_Hz is None else camera_rate_Hz)
+    if not (math.isfinite(fr) and fr > 0):
+        raise ValueError(f"--camera-rate-Hz must be > 0; got {camera_rate_Hz!r}")
+    sc = swimmer_scale(info)  # the paper's settings carried to this swimmer (helixjax.scale)
+    for nm, v, hi in (("--start-offset-m", start_offset_m, 0.05 * sc.length), ("--start-heading-rad", start_heading_rad, 3.0)):
+        if v is not None and not (math.isfinite(v) and 0.0 <= v <= hi):
+            raise ValueError(f"{nm} must be a finite number in [0, {hi:.3g}]; got {v!r}")
+    path = make_path(path_name, sc.length)
+    L = float(paths.length_m(path))
     model_params = true_params
     if model_file is not None:
         from .model_io import params_from_model_file
@@ -207,14 +251,15 @@ def run_follow(path_name="line", preset="shm", plant="magnetic", open_loop=False
         # model's hold angle at THIS run's frequency (the file's δθi holds at the logs' own
         # operating frequency, generally another one)
         model_params, _ = params_from_model_file(model_file, true_params)
-    gains = Gains()
+    gains = Gains().scaled(sc.length)
     if gains_file is not None:
         from .gains_io import read_gains
 
         gains = read_gains(gains_file)
-    fp = default_follow_params(model_params, info, freq_Hz, gains)
+    fp = default_follow_params(model_params, info, freq_Hz, gains, scale=sc)
     # the kinematic plant is a point: nothing to displace
-    fp, on = on_path_setup(path, fp, "centre-of-mobility" if plant == "kinematic" else on_path, info)
+    fp, on = on_path_setup(path, fp, "centre-of-mobility" if plant == "kinematic" else on_path, info,
+                           length_scale=sc.length)
     if sensing == "camera":
         from helixjax.vision.camera_model import load_camera_params
         from helixjax.vision.render import geometry_from_info
@@ -225,15 +270,20 @@ def run_follow(path_name="line", preset="shm", plant="magnetic", open_loop=False
     steer = on.steering.path
     o = on.offset_m
     rng = np.random.default_rng(seed)
-    T = duration_s if duration_s is not None else 1.1 * (L - 0.01) / float(fp.speed_m_s) + 4.0
-    n_frames = int(math.ceil(T * FRAME_RATE_HZ))
+    s_start = 0.01 * sc.length
+    T = duration_s if duration_s is not None else 1.1 * (L - s_start) / float(fp.speed_m_s) + 4.0 * sc.time
+    n_frames = int(math.ceil(T * fr))
     dt = CLOSED_LOOP_DT_SCALE * info.recommended_dt_s
-    substeps = max(1, int(round(1.0 / (FRAME_RATE_HZ * dt))))
-    cfg = RolloutConfig(dt_s=1.0 / (FRAME_RATE_HZ * substeps), substeps=substeps, n_frames=n_frames)
-    off = 5e-3 if start_offset_m is None else rng.uniform(0.0, start_offset_m, batch)
+    substeps = max(1, int(round(1.0 / (fr * dt))))
+    cfg = RolloutConfig(dt_s=1.0 / (fr * substeps), substeps=substeps, n_frames=n_frames,
+                        brownian=bool(info.brownian))
+    if progress and (n_frames * substeps * max(batch, 1) > 2e8 or T > 600.0):
+        print(f"[follow] {T:.0f} s simulated × {batch} swimmers at {cfg.dt_s * 1e3:.3g} ms steps: this is a long run",
+              flush=True)
+    off = 5e-3 * sc.length if start_offset_m is None else rng.uniform(0.0, start_offset_m, batch)
     head = math.radians(30.0) if start_heading_rad is None else rng.uniform(0.0, start_heading_rad, batch)
     state0 = initial_states(path, batch, rng, offset_m=off, heading_error_rad=head,
-                            delta_theta_i_rad=float(fp.law.delta_theta_i_rad), reference_offset_m=o)
+                            delta_theta_i_rad=float(fp.law.delta_theta_i_rad), reference_offset_m=o, s_start_m=s_start)
     visc = info.viscosity_Pa_s * np.ones(batch)
     plant_params = true_params if plant_params_fn is None else plant_params_fn(true_params)
     params_b = plant_params._replace(viscosity_Pa_s=jnp.asarray(visc))
@@ -256,7 +306,7 @@ def run_follow(path_name="line", preset="shm", plant="magnetic", open_loop=False
 
         q0 = jax.vmap(one, in_axes=-1)(state0)
         n_steps = n_frames
-        runs = [simulate_kinematic(fp.law, path, q0[i], fp.speed_m_s, 1.0 / FRAME_RATE_HZ, n_steps) for i in range(batch)]
+        runs = [simulate_kinematic(fp.law, path, q0[i], fp.speed_m_s, 1.0 / fr, n_steps) for i in range(batch)]
         qtrue = np.stack([np.asarray(r.q) for r in runs], -1)  # (T, 5, N)
         t = np.asarray(runs[0].t_s)
         P = np.stack([_positions_from_q(path, r.q) for r in runs], -1)
@@ -268,14 +318,16 @@ def run_follow(path_name="line", preset="shm", plant="magnetic", open_loop=False
             from .open_loop import open_loop_program
 
             state0 = initial_states(path, batch, rng, offset_m=0.0, heading_error_rad=0.0, delta_theta_i_rad=di,
-                                    reference_offset_m=o)
-            plan = open_loop_program(steer, model_params, info.B0_T, float(fp.freq_Hz), n_frames / FRAME_RATE_HZ,
+                                    reference_offset_m=o, s_start_m=s_start)
+            plan = open_loop_program(steer, model_params, info.B0_T, float(fp.freq_Hz), n_frames / fr,
                                      delta_theta_i_rad=di)
             traj = _open_loop_jit(params_b, state0, plan.program, key, cfg)
         else:
             from .sensing import SensorConfig
 
-            fcfg = FollowConfig(synthesis=synthesis, sensor=SensorConfig(model=sensing))
+            # camera noise at the swimmer's scale (50 µm at the paper's: microscope resolution for abf)
+            sensor = SensorConfig(model=sensing, camera_rate_Hz=fr, position_noise_m=SensorConfig().position_noise_m * sc.length)
+            fcfg = FollowConfig(synthesis=synthesis, sensor=sensor)
             traj = _closed_loop_jit(params_b, state0, fp, steer, cfg, fcfg, key)
         traj.position_m.block_until_ready()
         P = np.asarray(traj.position_m)
@@ -301,15 +353,26 @@ def run_follow(path_name="line", preset="shm", plant="magnetic", open_loop=False
                            "note": "the Table 2 measures below are those of this point on the reference path; "
                                    "steering_point_* are the controller's internal point on its displaced path"},
                "wall_s": wall}
-    summary.update(summarize_errors(qtrue[1:], L))
-    reached, conv = convergence_counts(qtrue[1:], L)
+    em, tol = STEADY_END_MARGIN_M * sc.length, CONVERGED_TOL_M * sc.length
+    summary.update(scale={"length": sc.length, "time": sc.time, "converged_tolerance_m": tol,
+                          "note": "the paper's mm-scale paths, starts, gains, noise and tolerances × length "
+                                  "(times × time; helixjax.scale)"})
+    summary.update(summarize_errors(qtrue[1:], L, end_margin_m=em))
+    summary["rms_distance_m"] = float(math.hypot(summary["rms_d_y_m"], summary["rms_d_z_m"]))
+    if info.brownian:
+        from helixjax.scale import brownian_floor_m
+
+        A = np.asarray(true_params.mobility_ref)[:3, :3] * float(true_params.reference_viscosity_Pa_s / info.viscosity_Pa_s)
+        floor = brownian_floor_m(A, info.temperature_K, 1.0 / fr)
+        summary.update(brownian_floor_m=floor, rms_distance_over_brownian_floor=summary["rms_distance_m"] / floor)
+    reached, conv = convergence_counts(qtrue[1:], L, tol_m=tol, end_margin_m=em)
     summary.update(swimmers_in_steady_part=reached, converged_fraction=conv / batch,
                    nan_swimmers=int(np.sum(~np.all(np.isfinite(P), axis=(0, 1)))),
                    start_offset_max_m=start_offset_m, start_heading_max_rad=start_heading_rad)
-    summary.update(summarize_errors(qmeas, L, prefix="measured_"))
+    summary.update(summarize_errors(qmeas, L, prefix="measured_", end_margin_m=em))
     if log is not None and "q_steering" in log:
         summary.update(summarize_errors(np.asarray(log["q_steering"]), float(paths.length_m(steer)),
-                                        prefix="steering_point_measured_"))
+                                        prefix="steering_point_measured_", end_margin_m=em))
     if log is not None and "coil_saturated" in log:
         summary["coil_saturated_frames"] = int(np.asarray(log["coil_saturated"]).sum())
         summary["max_current_A"] = float(np.abs(np.asarray(log["current_A"])).max())

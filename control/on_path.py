@@ -63,12 +63,14 @@ def chosen_offset_m(spec, info, steering_offset_m, tracked_offset_m=0.0):
     return o
 
 
-def on_path_setup(path, fp, spec, info, tracked_offset_m=0.0):
+def on_path_setup(path, fp, spec, info, tracked_offset_m=0.0, length_scale=1.0):
     """``(fp, OnPath)``: FollowParams with the lever Δ set, and the steering path for ``path``
     (built with the law's compensation angles, which the loop corrects online)."""
     ell = float(fp.reference_offset_m)
     o = chosen_offset_m(spec, info, ell, tracked_offset_m)
-    sp = steering_path(path, o - ell, float(fp.law.delta_theta_d_rad), float(fp.law.delta_theta_i_rad))
+    # the tractrix step and waypoint spacing (0.1 mm, 1 mm for the paper's swimmer) × σ_L
+    sp = steering_path(path, o - ell, float(fp.law.delta_theta_d_rad), float(fp.law.delta_theta_i_rad),
+                       step_m=1e-4 * length_scale, waypoint_spacing_m=1e-3 * length_scale)
     return fp._replace(lever_m=jnp.asarray(sp.lever_m)), OnPath(str(spec), o, ell, sp)
 
 
@@ -81,4 +83,9 @@ def describe_point(on: OnPath):
         name = "centre of mobility"
     else:
         name = "body point"
-    return f"{name}, {on.offset_m * 1e3:+.2f} mm from O_G along x_B"
+    return f"{name}, {_fmt_length(on.offset_m)} from O_G along x_B"
+
+
+def _fmt_length(x_m: float) -> str:
+    """Signed length in mm or µm, whichever reads naturally (the micro swimmer's are µm)."""
+    return f"{x_m * 1e3:+.2f} mm" if abs(x_m) >= 1e-4 or x_m == 0.0 else f"{x_m * 1e6:+.2f} µm"

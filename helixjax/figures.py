@@ -1,6 +1,7 @@
 """Figures: 3D view and horizontal/vertical projections (like the paper's Figs 6, 12).
 
-matplotlib with the non-interactive Agg backend; positions are plotted in mm.
+matplotlib with the non-interactive Agg backend; positions are plotted in mm, or in µm when
+the whole figure spans less than 1 mm (the micro swimmer).
 """
 
 from __future__ import annotations
@@ -28,12 +29,16 @@ def plot_trajectories(path_png, trajectories_m, reference_m=None, title="", labe
     else:
         lines = [np.asarray(t) for t in trajectories_m]
     lines = lines[:max_lines]
+    pts = [ln for ln in lines] + ([np.asarray(reference_m)] if reference_m is not None else [])
+    span = max((float(np.max(np.nanmax(p, axis=0) - np.nanmin(p, axis=0))) for p in pts if np.isfinite(p).any()),
+               default=1.0)
+    k, unit = (1e6, "µm") if span < 1e-3 else (1e3, "mm")
     fig = plt.figure(figsize=(13, 4.5))
     ax3 = fig.add_subplot(1, 3, 1, projection="3d")
     axt = fig.add_subplot(1, 3, 2)
     axs = fig.add_subplot(1, 3, 3)
     for i, tr in enumerate(lines):
-        mm = tr * 1e3
+        mm = tr * k
         lab = labels[i] if labels is not None and i < len(labels) else None
         if lab is None and point_label is not None and i == 0:
             lab = f"swimmer: {point_label}"
@@ -45,13 +50,13 @@ def plot_trajectories(path_png, trajectories_m, reference_m=None, title="", labe
         axt.plot(mm[0, 0], mm[0, 1], "o", ms=4, color="tab:green", label=start)
         axs.plot(mm[0, 0], mm[0, 2], "o", ms=4, color="tab:green", label=start)
     if reference_m is not None:
-        r = np.asarray(reference_m) * 1e3
+        r = np.asarray(reference_m) * k
         ax3.plot(r[:, 0], r[:, 1], r[:, 2], "k--", lw=1.2, label="reference")
         axt.plot(r[:, 0], r[:, 1], "k--", lw=1.2, label="reference")
         axs.plot(r[:, 0], r[:, 2], "k--", lw=1.2, label="reference")
-    ax3.set_xlabel("x (mm)"); ax3.set_ylabel("y (mm)"); ax3.set_zlabel("z (mm)")  # noqa: E702
-    axt.set_xlabel("x (mm)"); axt.set_ylabel("y (mm)"); axt.set_title("horizontal plane (top camera)")  # noqa: E702
-    axs.set_xlabel("x (mm)"); axs.set_ylabel("z (mm)"); axs.set_title("vertical plane (side camera)")  # noqa: E702
+    ax3.set_xlabel(f"x ({unit})"); ax3.set_ylabel(f"y ({unit})"); ax3.set_zlabel(f"z ({unit})")  # noqa: E702
+    axt.set_xlabel(f"x ({unit})"); axt.set_ylabel(f"y ({unit})"); axt.set_title("horizontal plane (top camera)")  # noqa: E702
+    axs.set_xlabel(f"x ({unit})"); axs.set_ylabel(f"z ({unit})"); axs.set_title("vertical plane (side camera)")  # noqa: E702
     for a in (axt, axs):
         a.set_aspect("equal", adjustable="datalim")
         a.grid(alpha=0.3)

@@ -55,8 +55,11 @@ def body_length_m(info) -> float:
     return float(g.head_centre_x_m + g.head_radius_m - g.tail_start_x_m)
 
 
-def swimmer_scale(info) -> SwimmerScale:
+def swimmer_scale(info, snap_rtol: float = 1e-3) -> SwimmerScale:
     """:class:`SwimmerScale` of a preset (``PresetInfo``) against the paper's swimmer.
+
+    A swimmer within ``snap_rtol`` of the paper's in both factors gets exactly (1, 1): the
+    paper's settings are used as they are, not perturbed in their sixth digit.
 
     Raises ``ValueError`` when the body length or the propulsion speed is not a positive
     finite number (a swimmer that does not swim at its operating frequency has no scale).
@@ -70,7 +73,8 @@ def swimmer_scale(info) -> SwimmerScale:
                          "must be > 0 to scale the experiments")
     sL = L / PAPER_BODY_LENGTH_M
     sT = (L / v) / (PAPER_BODY_LENGTH_M / PAPER_SPEED_M_S)
-    return SwimmerScale(sL, sT)
+    sc = SwimmerScale(sL, sT)
+    return SwimmerScale() if sc.is_paper(snap_rtol) else sc
 
 
 def brownian_floor_m(translational_mobility_m_per_N_s, temperature_K, period_s):

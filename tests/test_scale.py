@@ -17,8 +17,9 @@ from helixjax.rollout import RolloutConfig, simulate_open_loop
 def test_paper_swimmer_is_the_unit():
     _, info = presets.preset("shm")
     s = scale.swimmer_scale(info)
-    assert s.length == pytest.approx(1.0, rel=1e-3) and s.time == pytest.approx(1.0, rel=1e-3)
-    assert s.is_paper()
+    assert s == scale.SwimmerScale(1.0, 1.0)  # snapped: the paper's settings exactly
+    raw = scale.swimmer_scale(info, snap_rtol=0.0)
+    assert raw.length == pytest.approx(1.0, rel=1e-3) and raw.time == pytest.approx(1.0, rel=1e-3)
 
 
 def test_scale_follows_body_and_speed():
