@@ -137,9 +137,39 @@ class TuneSettings(NamedTuple):
     climb_margin_rad: float = 0.12  # margin to the vertical in (T3): the measured overshoot of (T2) is 0.04–0.09 rad
     validate_horizon_s: float = 20.0  # true-controller evaluation horizon (random search, validation, held-out)
     dt_scale: float = 4.0  # dt_s = None: dt_scale × preset recommended step (as follow: CLOSED_LOOP_DT_SCALE)
+    length_unit_m: float = 1e-3  # the objective's distance unit: the paper's mm (× σ_L for another swimmer)
 
 
 DEFAULTS = TuneSettings()
+
+# settings in metres and seconds that are the paper swimmer's: carried to another swimmer
+# (helixjax.scale) when left at their defaults
+_SCALED_LENGTHS = ("offset_range_m",)
+_SCALED_TIMES = ("horizon_s", "validate_horizon_s")
+
+
+def scaled_settings(s: TuneSettings, info) -> TuneSettings:
+    """``s`` for the swimmer of ``info``: the default start offsets × σ_L, the default horizons
+    × σ_T and the objective's unit (mm) × σ_L (helixjax.scale; the paper's swimmer: unchanged).
+    Settings the user changed from the defaults are physical values and kept."""
+    from helixjax.scale import swimmer_scale
+
+    sc = swimmer_scale(info)
+    if sc.is_paper(0.0) or s.length_unit_m != DEFAULTS.length_unit_m:
+        return s
+    rep = {"length_unit_m": DEFAULTS.length_unit_m * sc.length}
+    for nm in _SCALED_LENGTHS:
+        if getattr(s, nm) == getattr(DEFAULTS, nm):
+            rep[nm] = tuple(float(v) * sc.length for v in getattr(s, nm))
+    for nm in _SCALED_TIMES:
+        if getattr(s, nm) == getattr(DEFAULTS, nm):
+            rep[nm] = float(getattr(s, nm)) * sc.time
+    return s._replace(**rep)
+
+
+def _length_scale(s: TuneSettings) -> float:
+    """σ_L of the settings (their objective unit against the paper's mm)."""
+    return float(s.length_unit_m) / DEFAULTS.length_unit_m
 
 # LLVM's expensive passes dominate the compile of the differentiated closed loop on CPU
 # (~25 % of it) without a measurable run-time benefit (benchmarks/tune_gradient.py); used
@@ -187,7 +217,7 @@ def make_scenarios(path, fp, true_params, info, n, seed, s: TuneSettings = DEFAU
     fmag = rng.uniform(0.0, s.disturbance_frac, n) * float(info.net_weight_N)
     state0 = initial_states(path, n, rng, offset_m=off, heading_error_rad=head,
                             delta_theta_i_rad=float(fp.law.delta_theta_i_rad),
-                            reference_offset_m=float(chosen_point_offset_m(fp)))
+                            reference_offset_m=float(chosen_point_offset_m(fp)), s_start_m=0.01 * _length_scale(s))
     plant = true_params._replace(viscosity_Pa_s=jnp.asarray(visc),
                                  disturbance_force_N=jnp.asarray(np.asarray(true_params.disturbance_force_N)[:, None] + u * fmag))
     return Scenarios(state0, plant, jax.random.PRNGKey(int(seed)), off, head)
@@ -207,7 +237,7 @@ def make_stress_scenarios(path, fp, true_params, info, n, seed, s: TuneSettings 
 
     if n < 1:
         raise ValueError(f"the scenario set is empty (batch {n}); need ≥ 1 scenario")
-    s_start = 0.01
+    s_start = 0.01 * _length_scale(s)
     fr = paths.frame_at(path, s_start)
     ang = -0.5 * math.pi + (np.linspace(-25.0, 25.0, n) if n > 1 else np.zeros(1)) * DEG
     z0 = float(s.offset_range_m[1])
@@ -228,8 +258,8 @@ def make_stress_scenarios(path, fp, true_params, info, n, seed, s: TuneSettings 
 # ----------------------------------------------------------------------------------
 # objective
 # ----------------------------------------------------------------------------------
-def _true_d2_mm2(traj, path, fp):
-    """|d|² (mm²) of the true pose per frame, (T, N)."""
+def _true_d2_mm2(traj, path, fp, unit_m=1e-3):
+    """|d|² in units of ``unit_m``² (mm² for the paper's swimmer) of the true pose per frame, (T, N)."""
     import jax
     import jax.numpy as jnp
 
@@ -240,7 +270,7 @@ def _true_d2_mm2(traj, path, fp):
     te = jax.vmap(lambda P, Q, a, b, l: jnp.stack(true_errors(path, P, Q, a, b, l), axis=1),
                   in_axes=(-1, -1, _ax(dd), _ax(di), _ax(ell)), out_axes=-1)
     q = te(traj.position_m[1:], traj.quat[1:], dd, di, ell)  # (T, 5, N)
-    return (q[:, 1] ** 2 + q[:, 3] ** 2) * 1e6
+    return (q[:, 1] ** 2 + q[:, 3] ** 2) / unit_m**2
 
 
 def objective_terms(traj, path, fp, rcfg, s: TuneSettings, coils=None):
@@ -252,7 +282,7 @@ def objective_terms(traj, path, fp, rcfg, s: TuneSettings, coils=None):
     from .coils import default_coils
 
     coils = default_coils() if coils is None else coils
-    d2 = _true_d2_mm2(traj, path, fp)
+    d2 = _true_d2_mm2(traj, path, fp, s.length_unit_m)
     T = d2.shape[0]
     k_late = min(int(s.settle_frac * T), T - 1)  # static
     ms, ms_late = jnp.mean(d2, axis=0), jnp.mean(d2[k_late:], axis=0)
@@ -263,7 +293,8 @@ def objective_terms(traj, path, fp, rcfg, s: TuneSettings, coils=None):
     # pooled over scenarios and frames (every scenario has T frames)
     J = jnp.sqrt(jnp.mean(ms) + 1e-12) + s.w_settle * jnp.sqrt(jnp.mean(ms_late) + 1e-12) + s.w_effort * effort + \
         s.w_sat * sat
-    return dict(J=J, rms_m=jnp.sqrt(ms + 1e-12) * 1e-3, late_rms_m=jnp.sqrt(ms_late + 1e-12) * 1e-3, effort=effort,
+    u = s.length_unit_m
+    return dict(J=J, rms_m=jnp.sqrt(ms + 1e-12) * u, late_rms_m=jnp.sqrt(ms_late + 1e-12) * u, effort=effort,
                 sat=sat)
 
 
@@ -273,9 +304,9 @@ def _ax(a):
     return -1 if jnp.ndim(a) > 0 else None
 
 
-def _pooled_rms(ms_mm2):
-    """Pooled RMS (m) of per-scenario mean squares (mm²) over equally long windows."""
-    return float(math.sqrt(float(np.mean(ms_mm2)))) * 1e-3
+def _pooled_rms(ms_mm2, unit_m=1e-3):
+    """Pooled RMS (m) of per-scenario mean squares (``unit_m``², mm² for the paper's swimmer)."""
+    return float(math.sqrt(float(np.mean(ms_mm2)))) * unit_m
 
 
 # ----------------------------------------------------------------------------------
@@ -433,12 +464,14 @@ class Tuner:
 
         self.s, self.path, self.fp0 = s, path, fp0
         # the loop follows the steering path; the objective is the chosen point on ``path``
+        k = _length_scale(s)
         self.steer_path = steering_path(path, float(fp0.lever_m), float(fp0.law.delta_theta_d_rad),
-                                        float(fp0.law.delta_theta_i_rad)).path
+                                        float(fp0.law.delta_theta_i_rad), step_m=1e-4 * k,
+                                        waypoint_spacing_m=1e-3 * k).path
         self.n_frames, self.substeps = n_frames, substeps
         self.n_eval = _eval_frames(s)
         self.rcfg = RolloutConfig(dt_s=dt, substeps=substeps, n_frames=n_frames, checkpoint=bool(s.checkpoint))
-        self.rcfg_eval = RolloutConfig(dt_s=dt, substeps=substeps, n_frames=self.n_eval)
+        self.rcfg_eval = RolloutConfig(dt_s=dt, substeps=substeps, n_frames=self.n_eval, brownian=bool(info.brownian))
         self.smooth_cfg = FollowConfig(synthesis=s.synthesis, smooth=True)
         self.true_cfg = FollowConfig(synthesis=s.synthesis, smooth=False)
         self.climb = climb_bound(path, fp0, s)
@@ -491,13 +524,14 @@ class Tuner:
         fpb = jax.tree_util.tree_map(lambda a: jnp.broadcast_to(jnp.asarray(a)[..., None], jnp.shape(a) + (n,)), self.fp0)
         fp = apply_log_gains(fpb, Phi, self.s)
         traj = self._rollout(fp, state0, plant, key, self.true_cfg, True, self.rcfg_eval)
-        d2 = _true_d2_mm2(traj, self.path, fp)  # (T_eval, N)
+        u = self.s.length_unit_m
+        d2 = _true_d2_mm2(traj, self.path, fp, u)  # (T_eval, N)
         nt, ne, sf = self.n_frames, self.n_eval, self.s.settle_frac
         kt, ke = min(int(sf * nt), nt - 1), min(int(sf * ne), ne - 1)
         sat = jnp.mean(traj.log["coil_saturated"], axis=0)
         return dict(ms_train=jnp.mean(d2[:nt], axis=0), ms_train_late=jnp.mean(d2[kt:nt], axis=0),
                     ms=jnp.mean(d2, axis=0), ms_late=jnp.mean(d2[ke:], axis=0), sat_frac=sat,
-                    d_end_m=jnp.sqrt(d2[-1]) * 1e-3, max_current_A=jnp.max(jnp.abs(traj.log["current_A"]), axis=(0, 1)))
+                    d_end_m=jnp.sqrt(d2[-1]) * u, max_current_A=jnp.max(jnp.abs(traj.log["current_A"]), axis=(0, 1)))
 
     def loss_and_grad(self, theta, scen: Scenarios):
         import jax.numpy as jnp
@@ -512,8 +546,8 @@ class Tuner:
         import jax.numpy as jnp
 
         out = {k: np.asarray(v) for k, v in self._eval(jnp.asarray(Phi), scen.state0, scen.plant, scen.key).items()}
-        out["rms_m"] = np.sqrt(out["ms"]) * 1e-3
-        out["late_rms_m"] = np.sqrt(out["ms_late"]) * 1e-3
+        out["rms_m"] = np.sqrt(out["ms"]) * self.s.length_unit_m
+        out["late_rms_m"] = np.sqrt(out["ms_late"]) * self.s.length_unit_m
         return out
 
     def evaluate(self, Theta, scen: Scenarios):
@@ -542,9 +576,12 @@ def get_tuner(s: TuneSettings, gains=None, prepared=None) -> Tuner:
     key = (s._replace(seed=0, steps=1, lr=1.0, heldout_chunks=1, random_search_factor=1.0, log_box=1.0), gains)
     if key not in _TUNERS:
         path, fp0, _, info = setup(s, gains) if prepared is None else (prepared[0], prepared[1], None, prepared[2])
-        _TUNERS[key] = Tuner(path, fp0, s, info)
+        _TUNERS[key] = Tuner(path, fp0, scaled_settings(s, info), info)
     tuner = _TUNERS[key]
-    tuner.s = s  # the fields that differ do not enter the compiled functions
+    # the fields that differ do not enter the compiled functions; the swimmer-scaled ones
+    # (scaled_settings) stay the tuner's where ``s`` leaves them at the defaults
+    kept = ("length_unit_m",) + _SCALED_LENGTHS + _SCALED_TIMES
+    tuner.s = s._replace(**{k: getattr(tuner.s, k) for k in kept if getattr(s, k) == getattr(DEFAULTS, k)})
     return tuner
 
 
@@ -660,7 +697,7 @@ def validate(tuner: Tuner, phi_start, candidates, scen_sets: dict, max_checks=No
         late = {}
         ok = True
         for k, sc in scen_sets.items():
-            late[k] = _pooled_rms(tuner.evaluate_shared_log_gains(phi, sc)["ms_late"])
+            late[k] = _pooled_rms(tuner.evaluate_shared_log_gains(phi, sc)["ms_late"], tuner.s.length_unit_m)
             if not (math.isfinite(late[k]) and late[k] <= start[k]):
                 ok = False
                 break
@@ -673,7 +710,8 @@ def validate(tuner: Tuner, phi_start, candidates, scen_sets: dict, max_checks=No
 
 def start_late_rms(tuner: Tuner, phi_start, scen_sets: dict):
     """Late pooled RMS (m) of the start gains on each scenario set (what :func:`validate` compares with)."""
-    return {k: _pooled_rms(tuner.evaluate_shared_log_gains(phi_start, sc)["ms_late"]) for k, sc in scen_sets.items()}
+    return {k: _pooled_rms(tuner.evaluate_shared_log_gains(phi_start, sc)["ms_late"], tuner.s.length_unit_m)
+            for k, sc in scen_sets.items()}
 
 
 def _gains_from_log_gains(phi, s: TuneSettings, lam_default):
@@ -694,18 +732,23 @@ def setup(s: TuneSettings, gains=None):
 
     from .follow import Gains, default_follow_params, make_path
 
-    gains = Gains() if gains is None else gains
-    check_settings(s, None, gains)
-    path = make_path(s.path)
+    check_settings(s, None, Gains() if gains is None else gains)
     true_params, info = presets.preset(s.preset)
+    s = scaled_settings(s, info)
+    from helixjax.scale import swimmer_scale
+
+    sc = swimmer_scale(info)
+    path = make_path(s.path, sc.length)
+    if gains is None:
+        gains = Gains().scaled(sc.length)
     check_settings(s, info, gains)  # memory estimate
     model_params = true_params
     if s.model_file is not None:
         from .model_io import params_from_model_file
 
         model_params, _ = params_from_model_file(s.model_file, true_params)
-    fp0 = default_follow_params(model_params, info, None, gains)
-    fp0, _ = on_path_setup(path, fp0, s.on_path, info)
+    fp0 = default_follow_params(model_params, info, None, gains, scale=sc)
+    fp0, _ = on_path_setup(path, fp0, s.on_path, info, length_scale=sc.length)
     return path, fp0, true_params, info
 
 
@@ -715,6 +758,7 @@ def run_tune(s: TuneSettings = DEFAULTS, out=None, gains=None, progress=True):
     controller; writes gains.json to ``out`` (if given).  Returns the record."""
     t_start = time.perf_counter()
     path, fp0, true_params, info = setup(s, gains)
+    s = scaled_settings(s, info)  # the paper's default offsets/horizons carried to this swimmer
     tuner = get_tuner(s, gains, (path, fp0, info))
     cb = tuner.climb
     phi0 = log_gains_from_params(fp0, s)
@@ -755,10 +799,11 @@ def run_tune(s: TuneSettings = DEFAULTS, out=None, gains=None, progress=True):
 
     heldout = {}
     for name in res:
-        heldout[f"{name}_rms_m"] = _pooled_rms(cat(name, "ms"))
-        heldout[f"{name}_late_rms_m"] = _pooled_rms(cat(name, "ms_late"))
-        heldout[f"{name}_train_window_rms_m"] = _pooled_rms(cat(name, "ms_train"))
-        heldout[f"{name}_worst_late_rms_m"] = float(np.sqrt(np.max(cat(name, "ms_late")))) * 1e-3
+        u = s.length_unit_m
+        heldout[f"{name}_rms_m"] = _pooled_rms(cat(name, "ms"), u)
+        heldout[f"{name}_late_rms_m"] = _pooled_rms(cat(name, "ms_late"), u)
+        heldout[f"{name}_train_window_rms_m"] = _pooled_rms(cat(name, "ms_train"), u)
+        heldout[f"{name}_worst_late_rms_m"] = float(np.sqrt(np.max(cat(name, "ms_late")))) * u
         heldout[f"{name}_saturated_frac"] = float(np.mean(cat(name, "sat_frac")))
     T_val = tuner.n_eval / 25.0
     heldout.update({

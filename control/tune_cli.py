@@ -46,11 +46,12 @@ def register(sub) -> None:
     p.add_argument("--steps", type=int, default=D.steps, help=f"Adam steps (default {D.steps})")
     p.add_argument("--batch", type=int, default=D.batch, help=f"training scenarios per step (default {D.batch})")
     p.add_argument("--seed", type=int, default=D.seed, help="random seed (scenarios, noise, random search)")
-    p.add_argument("--horizon-s", type=float, default=D.horizon_s,
-                   help=f"simulated seconds per training rollout (default {D.horizon_s})")
+    p.add_argument("--horizon-s", type=float, default=D.horizon_s,  # × σ_T for another swimmer (scaled_settings)
+                   help=f"simulated seconds per training rollout (default {D.horizon_s} s for the paper's swimmer; "
+                        "another swimmer's default is scaled by its body-length travel time, helixjax.scale)")
     p.add_argument("--validate-horizon-s", type=float, default=D.validate_horizon_s,
                    help=f"seconds of the true-controller evaluations: random search, validation, held-out "
-                        f"(default {D.validate_horizon_s})")
+                        f"(default {D.validate_horizon_s} s, scaled likewise)")
     p.add_argument("--climb-margin-rad", type=float, default=D.climb_margin_rad,
                    help=f"margin to the vertical of the climb bound (default {D.climb_margin_rad})")
     p.add_argument("--no-climb-bound", action="store_true", help="do not bound the vertical gains by the climb angle")

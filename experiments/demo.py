@@ -1,5 +1,12 @@
 """``helixjax demo``: the whole pipeline on the bundled ``shm`` default, end to end.
 
+``--preset abf`` runs the same pipeline on the micro swimmer (a 25 µm artificial bacterial
+flagellum in water): Brownian motion in the excitation log and in every rollout, the
+excitation's field sampling and tracking noise from the swimmer (identify.excite's
+scale-aware defaults), identification with the Kalman-filter likelihood when the thermal
+noise is not negligible (``--estimator auto``), and the paper's paths, starts, gains and
+tolerances carried to the swimmer (helixjax.scale: a 100 µm line); the report is in µm.
+
 1. **excite** — design an identification experiment (frequency steps, steering sweeps in both
    planes, within coil limits and below step-out) and simulate its log (log v1: 60 s, 30 Hz
    camera, 50 µm / 1° tracking noise) for a "true" swimmer that is *not* the preset: the
@@ -30,13 +37,13 @@ import numpy as np
 __all__ = ["run_demo", "true_swimmer"]
 
 
-def true_swimmer():
-    """The demo's 'true' swimmer: the shm preset with C ×1.15 and c13 a further ×1.4."""
+def true_swimmer(preset="shm"):
+    """The demo's 'true' swimmer: the preset with C ×1.15 and c13 a further ×1.4."""
     import jax.numpy as jnp
 
     from helixjax import presets
 
-    params, info = presets.preset("shm")
+    params, info = presets.preset(preset)
     M = np.array(params.mobility_ref, dtype=float)
     C = M[3:, 3:].copy()
     C *= 1.15
@@ -49,7 +56,7 @@ def _stage(name, t0):
     print(f"[demo] {name} done in {time.perf_counter() - t0:.1f} s", flush=True)
 
 
-def run_demo(out="out/demo", seed=0, duration_s=60.0, progress=True, tune_steps=None):
+def run_demo(out="out/demo", seed=0, duration_s=60.0, progress=True, tune_steps=None, preset="shm"):
     import jax
 
     jax.config.update("jax_enable_x64", True)
@@ -60,12 +67,16 @@ def run_demo(out="out/demo", seed=0, duration_s=60.0, progress=True, tune_steps=
 
     os.makedirs(out, exist_ok=True)
     t_all = time.perf_counter()
-    truth, info = true_swimmer()
+    truth, info = true_swimmer(preset)
 
-    # 1. excite
+    # 1. excite (sampling, step and tracking noise from the swimmer: identify.excite's defaults)
     t0 = time.perf_counter()
+    from helixjax.identify.excite import excitation_defaults
+
     program = design_excitation(truth, B0_T=info.B0_T, duration_s=duration_s, seed=seed, coils="default")
-    log = simulate_log(truth, program, duration_s=duration_s, seed=seed, meta_extra={"truth": truth_dict(truth)})
+    noise = excitation_defaults(truth, info.B0_T)["noise_pos_m"]
+    log = simulate_log(truth, program, duration_s=duration_s, seed=seed, meta_extra={"truth": truth_dict(truth)},
+                       noise_pos_m=noise, brownian=bool(info.brownian))
     log_dir = os.path.join(out, "excite_log")
     logs_io.write_log(log_dir, log, overwrite=True)
     write_program(os.path.join(out, "program.csv"), program)
@@ -73,7 +84,18 @@ def run_demo(out="out/demo", seed=0, duration_s=60.0, progress=True, tune_steps=
 
     # 2. identify
     t0 = time.perf_counter()
-    fit = fit_logs([logs_io.read_log(log_dir)], FitConfig(progress=progress))
+    logs = [logs_io.read_log(log_dir)]
+    cfg = FitConfig(progress=progress)
+    fit = fit_logs(logs, cfg)
+    estimator = "shooting"
+    if info.brownian:  # thermal noise: the Kalman likelihood where it is not negligible (identify --estimator auto)
+        from helixjax.identify.kalman_fit import choose_estimator, fit_kalman
+
+        estimator, ratio = choose_estimator(fit, logs, cfg)
+        print(f"[demo] Brownian spread over a {cfg.window_s:g} s window = {ratio:.2g} × the tracking noise → "
+              f"estimator {estimator}", flush=True)
+        if estimator == "kalman":
+            fit = fit_kalman(logs, cfg, start=fit)
     model_path = os.path.join(out, "model.json")
     write_model(model_path, fit.model)
     t_identify = time.perf_counter() - t0
@@ -82,7 +104,7 @@ def run_demo(out="out/demo", seed=0, duration_s=60.0, progress=True, tune_steps=
     # 3. tune
     t0 = time.perf_counter()
     gains_path = os.path.join(out, "gains.json")
-    tuned = _tune(model_path, gains_path, seed, progress, tune_steps)
+    tuned = _tune(model_path, gains_path, seed, progress, tune_steps, preset)
     t_tune = time.perf_counter() - t0
     _stage("tune", t0)
 
@@ -91,28 +113,37 @@ def run_demo(out="out/demo", seed=0, duration_s=60.0, progress=True, tune_steps=
     plant_fn = lambda p: p._replace(mobility_ref=truth.mobility_ref)  # noqa: E731
     rows, rows_default = {}, {}
     for name in F.PAPER_PATHS:
-        rows[name], _ = F.run_follow(name, batch=2, seed=seed, out=os.path.join(out, f"follow_{name}"),
+        rows[name], _ = F.run_follow(name, preset, batch=2, seed=seed, out=os.path.join(out, f"follow_{name}"),
                                      model_file=model_path, gains_file=gains_path if tuned else None,
                                      plant_params_fn=plant_fn)
         if tuned:  # the same runs with the default gains, for the comparison in the report
-            rows_default[name], _ = F.run_follow(name, batch=2, seed=seed, model_file=model_path, gains_file=None,
+            rows_default[name], _ = F.run_follow(name, preset, batch=2, seed=seed, model_file=model_path, gains_file=None,
                                                  plant_params_fn=plant_fn, write=False)
     _stage("follow (3 paths)", t0)
 
     report = _report(out, truth, fit, tuned, gains_path, rows, rows_default, t_identify, t_tune,
-                     time.perf_counter() - t_all)
+                     time.perf_counter() - t_all, preset=preset, estimator=estimator)
     print(f"[demo] wrote {report}")
     return dict(fit=fit, follow=rows, follow_default_gains=rows_default, report=report)
 
 
-def _tune(model_path, gains_path, seed, progress, steps):
+def _tune(model_path, gains_path, seed, progress, steps, preset="shm"):
     """Tune with ``helixjax.control.tune`` when available; False when the tuner is absent."""
     try:
         from helixjax.control.tune import tune_from_cli_defaults
     except ImportError:
         return False
-    tune_from_cli_defaults(model=model_path, path="line", output=gains_path, seed=seed, progress=progress, steps=steps)
+    tune_from_cli_defaults(model=model_path, preset=preset, path="line", output=gains_path, seed=seed,
+                           progress=progress, steps=steps)
     return True
+
+
+def _unit(preset):
+    """(factor, name) of the report's distances: mm for the paper's swimmer, µm at the micro scale."""
+    from helixjax import presets
+    from helixjax.scale import swimmer_scale
+
+    return (1e3, "mm") if swimmer_scale(presets.preset(preset)[1]).length > 0.05 else (1e6, "µm")
 
 
 def _fmt(v, s=None):
@@ -123,9 +154,11 @@ def _fmt(v, s=None):
     return f"{v:.5g} ± {s:.2g}"
 
 
-def _report(out, truth, fit, tuned, gains_path, rows, rows_default, t_identify, t_tune, t_total):
+def _report(out, truth, fit, tuned, gains_path, rows, rows_default, t_identify, t_tune, t_total, preset="shm",
+            estimator="shooting"):
     from helixjax.identify import truth_dict
 
+    ku, un = _unit(preset)
     td = truth_dict(truth)
     A, D, C = (np.asarray(td["mobility"][k]) for k in ("A", "D", "C"))
     from helixjax.identify.parametrization import lever_arm_x_m
@@ -135,8 +168,9 @@ def _report(out, truth, fit, tuned, gains_path, rows, rows_default, t_identify, 
     tv.update(A22_A33=0.5 * (A[1, 1] + A[2, 2]), lever_arm_m=float(lever_arm_x_m(np.asarray(mobility_at(truth)))),
               tracked_point_offset_m=0.0)  # the simulated log reports O_G
     lines = ["# helixjax demo report", "",
-             "Pipeline on the bundled `shm` default: excite → identify → tune → follow "
-             "(see `helixjax demo --help`). All units SI.", "",
+             f"Pipeline on the bundled `{preset}` preset: excite → identify ({estimator} estimator) → tune → follow "
+             "(see `helixjax demo --help`). All units SI; distances in the tables in "
+             f"{_unit(preset)[1]}.", "",
              "## Identified parameters against the truth", "",
              "| parameter | identified ± std | truth | error |", "|---|---|---|---|"]
     for name, v in fit.values.items():
@@ -169,13 +203,13 @@ def _report(out, truth, fit, tuned, gains_path, rows, rows_default, t_identify, 
             lines += ["", f"Held-out evaluation ({h['scenarios']} scenarios of seeds {h['seeds']}, not used for tuning; "
                       f"{h['controller']} controller, {h['horizon_s']:g} s runs; {h['rollouts']} rollouts for Adam and "
                       f"for random search each; RMS pooled over scenarios and frames):", "",
-                      f"| gains | RMS \\|d\\| (mm) | RMS \\|d\\|, t ≥ {h['late_from_s']:g} s (mm) | "
-                      f"RMS \\|d\\|, first {h['train_window_s']:g} s (mm) | worst scenario, late (mm) |",
+                      f"| gains | RMS \\|d\\| ({un}) | RMS \\|d\\|, t ≥ {h['late_from_s']:g} s ({un}) | "
+                      f"RMS \\|d\\|, first {h['train_window_s']:g} s ({un}) | worst scenario, late ({un}) |",
                       "|---|---|---|---|---|"]
             for name in ("default", "tuned", "random_search"):
-                lines.append(f"| {name.replace('_', ' ')} | {1e3 * h[f'{name}_rms_m']:.3f} | "
-                             f"{1e3 * h[f'{name}_late_rms_m']:.3f} | {1e3 * h[f'{name}_train_window_rms_m']:.3f} | "
-                             f"{1e3 * h[f'{name}_worst_late_rms_m']:.3f} |")
+                lines.append(f"| {name.replace('_', ' ')} | {ku * h[f'{name}_rms_m']:.3f} | "
+                             f"{ku * h[f'{name}_late_rms_m']:.3f} | {ku * h[f'{name}_train_window_rms_m']:.3f} | "
+                             f"{ku * h[f'{name}_worst_late_rms_m']:.3f} |")
         v = g.get("validation", {})
         if v:
             kept = {k: ("kept" if v[k].get("accepted_index") is not None else "rejected → initial gains")
@@ -186,24 +220,26 @@ def _report(out, truth, fit, tuned, gains_path, rows, rows_default, t_identify, 
         lines.append("Default gains (critically damped, 4 mm length scale); the tuner is not installed.")
     gains_label = "tuned gains" if tuned else "default gains"
     lines += ["", f"## Path following on the true swimmer (identified model, {gains_label}, steady part)", "",
-              "| path | gains | RMS d_y (mm) | RMS d_z (mm) | RMS \\|d\\| (mm) | SD d_y (mm) | SD d_z (mm) | RMS θde (rad) | "
-              "RMS θie (rad) | measured RMS d_y (mm) | measured RMS d_z (mm) | swimmers in steady part |",
+              f"| path | gains | RMS d_y ({un}) | RMS d_z ({un}) | RMS \\|d\\| ({un}) | SD d_y ({un}) | SD d_z ({un}) | "
+              f"RMS θde (rad) | RMS θie (rad) | measured RMS d_y ({un}) | measured RMS d_z ({un}) | "
+              "swimmers in steady part |",
               "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for name in rows:
         for label, s in ((gains_label.split()[0], rows[name]), ("default", rows_default.get(name))):
             if s is None:
                 continue
-            lines.append(f"| {name} | {label} | {1e3 * s['rms_d_y_m']:.3f} | {1e3 * s['rms_d_z_m']:.3f} | "
-                         f"{1e3 * float(np.hypot(s['rms_d_y_m'], s['rms_d_z_m'])):.3f} | {1e3 * s['sd_d_y_m']:.3f} | "
-                         f"{1e3 * s['sd_d_z_m']:.3f} | {s['rms_theta_de_rad']:.3f} | {s['rms_theta_ie_rad']:.3f} | "
-                         f"{1e3 * s['measured_rms_d_y_m']:.3f} | {1e3 * s['measured_rms_d_z_m']:.3f} | "
+            lines.append(f"| {name} | {label} | {ku * s['rms_d_y_m']:.3f} | {ku * s['rms_d_z_m']:.3f} | "
+                         f"{ku * float(np.hypot(s['rms_d_y_m'], s['rms_d_z_m'])):.3f} | {ku * s['sd_d_y_m']:.3f} | "
+                         f"{ku * s['sd_d_z_m']:.3f} | {s['rms_theta_de_rad']:.3f} | {s['rms_theta_ie_rad']:.3f} | "
+                         f"{ku * s['measured_rms_d_y_m']:.3f} | {ku * s['measured_rms_d_z_m']:.3f} | "
                          f"{s['swimmers_in_steady_part']}/{s['batch']} |")
     point = next(iter(rows.values()))["on_path"]["description"] if rows else "tracked point"
     lines += ["", f"Errors of the swimmer's {point} (the point the cameras track) on the reference path, as "
               "trajectory.csv and reference.csv in each follow_* folder show; the controller steers the centre "
               "of mobility along a displaced path so that this point lies on the reference "
               "(docs/derivations.md, \"The chosen point on the path\").",
-              "Steady part: arc length ≥ half the path and ≥ 2 mm before its end, true pose (Table 2 measures); "
+              "Steady part: arc length ≥ half the path and ≥ 2 mm (× the swimmer's length scale) before its end, "
+              "true pose (Table 2 measures); "
               "a swimmer that does not reach it (stalled below the path) is not in the RMS — the last column "
               "counts them.", "", "## Figures", ""]
     for name in rows:
