@@ -472,8 +472,12 @@ class Tuner:
         self.n_eval = _eval_frames(s)
         self.rcfg = RolloutConfig(dt_s=dt, substeps=substeps, n_frames=n_frames, checkpoint=bool(s.checkpoint))
         self.rcfg_eval = RolloutConfig(dt_s=dt, substeps=substeps, n_frames=self.n_eval, brownian=bool(info.brownian))
-        self.smooth_cfg = FollowConfig(synthesis=s.synthesis, smooth=True)
-        self.true_cfg = FollowConfig(synthesis=s.synthesis, smooth=False)
+        from .sensing import SensorConfig
+
+        # the camera noise at the swimmer's scale, as follow's (50 µm × σ_L)
+        sensor = SensorConfig(position_noise_m=SensorConfig().position_noise_m * _length_scale(s))
+        self.smooth_cfg = FollowConfig(synthesis=s.synthesis, smooth=True, sensor=sensor)
+        self.true_cfg = FollowConfig(synthesis=s.synthesis, smooth=False, sensor=sensor)
         self.climb = climb_bound(path, fp0, s)
         self._loss = jax.jit(self._loss_fn)
         from helixjax.compile_options import fast_compile_options

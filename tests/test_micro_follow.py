@@ -42,3 +42,21 @@ def test_abf_follows_the_scaled_line_near_the_brownian_floor():
     assert s["duration_s"] < 15.0  # a few body-length travel times, not the 80 mm path's 5 000 s
     assert s["nan_swimmers"] == 0 and s["converged_fraction"] == 1.0
     assert 0.0 < s["brownian_floor_m"] < s["rms_distance_m"] <= 3.0 * s["brownian_floor_m"]
+
+
+def test_tune_settings_carry_to_the_swimmer():
+    """The tuner's default offsets/horizons/unit scale with the swimmer; user-set values are kept;
+    the paper's swimmer is unchanged."""
+    from helixjax.control import tune as T
+
+    _, shm = presets.preset("shm")
+    assert T.scaled_settings(T.DEFAULTS, shm) == T.DEFAULTS
+    _, abf = presets.preset("abf")
+    sc = swimmer_scale(abf)
+    s = T.scaled_settings(T.DEFAULTS, abf)
+    assert s.length_unit_m == pytest.approx(1e-3 * sc.length)
+    assert s.offset_range_m == pytest.approx(tuple(v * sc.length for v in T.DEFAULTS.offset_range_m))
+    assert s.horizon_s == pytest.approx(T.DEFAULTS.horizon_s * sc.time)
+    assert T.scaled_settings(s, abf) == s  # idempotent
+    user = T.scaled_settings(T.DEFAULTS._replace(horizon_s=3.0), abf)
+    assert user.horizon_s == 3.0 and user.validate_horizon_s == pytest.approx(T.DEFAULTS.validate_horizon_s * sc.time)
