@@ -63,6 +63,12 @@ def register(subparsers) -> None:
     p.add_argument("--sigma-pos-m", type=float, default=None, help="tracking noise σ_p (m), default meta or 50e-6")
     p.add_argument("--sigma-angle-rad", type=float, default=None, help="tracking noise σ_θ (rad), default meta or 1°")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--estimator", choices=("shooting", "kalman", "auto"), default="shooting",
+                   help="shooting: multiple-shooting least squares (default); kalman: maximum likelihood of an "
+                   "extended Kalman filter carrying the thermal (fluctuation–dissipation) process noise, temperature "
+                   "from meta temperature_K (add --fit-temperature to fit it); auto: kalman when the Brownian spread "
+                   "over a window reaches 0.3 × the tracking noise (docs/identify.md)")
+    p.add_argument("--fit-temperature", action="store_true", help="with the kalman estimator: fit the temperature too")
     p.set_defaults(func=run_identify)
 
     e = subparsers.add_parser("excite", help="design an identification experiment and simulate its log",
@@ -75,17 +81,21 @@ def register(subparsers) -> None:
     e.add_argument("-o", "--output", required=True, help="log folder to write")
     e.add_argument("--duration-s", type=float, default=60.0)
     e.add_argument("--rate-Hz", type=float, default=30.0, help="camera rate")
-    e.add_argument("--field-rate-Hz", type=float, default=200.0, help="field.csv sample rate")
+    e.add_argument("--field-rate-Hz", type=float, default=None,
+                   help="field.csv sample rate (default: max(200, 40 × the fastest field frequency), ≥ 20 per turn)")
     e.add_argument("--seed", type=int, default=0)
     e.add_argument("--lost-fraction", type=float, default=0.0)
     e.add_argument("--outlier-fraction", type=float, default=0.0)
-    e.add_argument("--noise-pos-m", type=float, default=50e-6)
+    e.add_argument("--noise-pos-m", type=float, default=None,
+                   help="tracking noise σ_p (default: 0.04 × the propulsion length per turn, within 0.5–50 µm)")
     e.add_argument("--noise-angle-rad", type=float, default=0.01745)
     e.add_argument("--B0-T", type=float, default=None, help="field amplitude (default: the preset's)")
     e.add_argument("--viscosity-Pa-s", type=float, default=None, help="fluid viscosity (default: preset/model reference)")
     e.add_argument("--net-weight-N", type=float, default=None, help="net weight (default: the preset's)")
     e.add_argument("--truth-json", default=None, help="also write the true parameters to this JSON file")
     e.add_argument("--no-coil-check", action="store_true", help="skip the coil current/voltage check")
+    e.add_argument("--brownian", choices=("auto", "on", "off"), default="auto",
+                   help="thermal (fluctuation–dissipation) noise in the plant; auto: the preset's setting (abf on)")
     e.add_argument("--overwrite", action="store_true")
     e.set_defaults(func=run_excite)
 
@@ -140,6 +150,15 @@ def run_identify(args) -> int:
         warnings.filterwarnings("ignore", message="log .* is given twice")
         logs = [read_log(lg) for lg in args.logs]
         res = fit_logs(logs, cfg)
+        if args.estimator != "shooting":
+            from .kalman_fit import choose_estimator, fit_kalman
+
+            use, ratio = choose_estimator(res, logs, cfg) if args.estimator == "auto" else ("kalman", None)
+            if args.estimator == "auto":
+                print(f"estimator auto: Brownian spread over a {cfg.window_s:g} s window = {ratio:.2g} × the tracking "
+                      f"noise → {use}", file=sys.stderr)
+            if use == "kalman":
+                res = fit_kalman(logs, cfg, start=res, fit_temperature=args.fit_temperature)
     write_model(out, res.model)
     try:
         plot_fit(fig_path, res)
@@ -163,7 +182,7 @@ def run_excite(args) -> int:
     from helixjax.presets import preset
     from helixjax.swimmer import make_swimmer
 
-    from .excite import design_excitation, simulate_log, truth_dict, write_program
+    from .excite import design_excitation, excitation_defaults, simulate_log, truth_dict, write_program
 
     name = args.preset or "shm"
     p, info = preset(name)
@@ -179,10 +198,18 @@ def run_excite(args) -> int:
     if args.net_weight_N is not None:
         p = p._replace(net_weight_N=np.asarray(float(args.net_weight_N)))
     coils = None if args.no_coil_check else "default"
+    for opt, v in (("--B0-T", B0), ("--duration-s", args.duration_s), ("--rate-Hz", args.rate_Hz),
+                   ("--field-rate-Hz", args.field_rate_Hz), ("--noise-pos-m", args.noise_pos_m)):
+        if v is not None and not (math.isfinite(v) and v > 0):
+            raise ValueError(f"{opt} must be a finite number > 0; got {v!r}")
     prog = design_excitation(p, B0_T=B0, duration_s=args.duration_s, seed=args.seed, coils=coils)
-    lg = simulate_log(p, prog, duration_s=args.duration_s, rate_Hz=args.rate_Hz, field_rate_Hz=args.field_rate_Hz,
-                      seed=args.seed, noise_pos_m=args.noise_pos_m, noise_angle_rad=args.noise_angle_rad,
-                      lost_fraction=args.lost_fraction, outlier_fraction=args.outlier_fraction,
+    dflt = excitation_defaults(p, B0, f_max_Hz=float(np.max(np.asarray(prog.freq_Hz))))
+    field_rate = args.field_rate_Hz or dflt["field_rate_Hz"]
+    noise_pos = args.noise_pos_m if args.noise_pos_m is not None else dflt["noise_pos_m"]
+    brownian = info.brownian if args.brownian == "auto" else args.brownian == "on"
+    lg = simulate_log(p, prog, duration_s=args.duration_s, rate_Hz=args.rate_Hz, field_rate_Hz=field_rate,
+                      seed=args.seed, noise_pos_m=noise_pos, noise_angle_rad=args.noise_angle_rad,
+                      lost_fraction=args.lost_fraction, outlier_fraction=args.outlier_fraction, brownian=brownian,
                       meta_extra={"program_file": "program.csv", "B0_T": float(B0), "source": args.model or name})
     out = Path(args.output)
     write_log(out, lg, overwrite=args.overwrite)
@@ -190,5 +217,6 @@ def run_excite(args) -> int:
     if args.truth_json:
         Path(args.truth_json).write_text(json.dumps(truth_dict(p), indent=2) + "\n")
     print(f"wrote {out} ({lg.n_frames} frames, {lg.n_valid} valid) and {out / 'program.csv'} "
-          f"({len(np.asarray(prog.t_s))} knots)")
+          f"({len(np.asarray(prog.t_s))} knots; field sampled at {field_rate:g} Hz, step-out {dflt['step_out_Hz']:.3g} Hz, "
+          f"σ_p {noise_pos:.3g} m, Brownian {'on' if brownian else 'off'})")
     return 0

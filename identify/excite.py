@@ -16,7 +16,26 @@ the axis.  c22 cannot be excited magnetically (T = m × B ⊥ m = m y_B).
 :func:`simulate_log` integrates the core plant (rollout, RKMK4, float64) under the field
 *as logged* (samples at ``field_rate_Hz``, linearly interpolated, exactly as log v1 defines
 it), then adds Gaussian tracking noise (σ_p on x, y, z; σ_θ on θd, θi), lost frames
-(valid = 0) and gross outliers (position jumps of 1–3 mm, angle jumps of 10–30°).
+(valid = 0) and gross outliers (position jumps of 1–3 mm, angle jumps of 10–30°).  With
+``brownian=True`` the plant carries the fluctuation–dissipation kicks ⟨ξξᵀ⟩ = 2 k_B T M dt of
+the core rollout (temperature ``params.temperature_K``), and meta.json records
+``temperature_K`` and ``brownian``.
+
+**Scale-aware defaults** (:func:`excitation_defaults`), so that one command serves the mm-scale
+``shm`` and the 30 µm ``abf`` swimmer alike:
+
+* field sampling: ``field_rate_Hz`` = max(200 Hz, 40 f_max) — at least 40 samples per turn of
+  the fastest field of the program (log format v1 needs ≥ 20; 40 keeps the chord error of the
+  linear interpolation of a rotating field below 0.3 %);
+* integration step: ``dt_max_s`` = min(2 ms, 0.1 / (m B0 λ_max(C)), 1 / (40 f_max)) — a tenth of
+  the fastest magnetic alignment time and 40 steps per field turn;
+* tracking noise: σ_p = clip(0.04 × the propulsion length per turn 2π (D C⁻¹)_xx, 0.5 µm, 50 µm)
+  (a camera resolving 1/25 of a pitch; a microscope's ~0.5 µm floor, the paper's 50 µm ceiling);
+* excitation: frequencies are fractions of the step-out frequency of the swimmer, and the
+  segment is at least 5 steering time constants 1/κ, κ = ½ c33 m B0 (the axis response
+  rate, :mod:`.initial`), so both swimmers get the same number of settled responses.
+
+For ``shm`` these give exactly the former fixed defaults (200 Hz, 2 ms, 50 µm, 2.5 s segments).
 """
 
 from __future__ import annotations
@@ -26,6 +45,7 @@ import math
 from pathlib import Path
 
 import numpy as np
+import jax
 import jax.numpy as jnp
 
 from helixjax.fields import FieldTable, field_at, field_table
@@ -34,23 +54,52 @@ from helixjax.plant import PlantState
 from helixjax.presets import f_step_out_Hz, hold_inclination_rad, min_hold_frequency_Hz
 from helixjax.rollout import RolloutConfig, rollout
 from helixjax.rotations import angles_from_axis, axis_from_angles, quat_from_angles, rotate
-from helixjax.swimmer import SwimmerParams
+from helixjax.swimmer import SwimmerParams, mobility_at
 
-__all__ = ["design_excitation", "simulate_log", "write_program", "read_program", "truth_dict", "PROGRAM_COLUMNS"]
+__all__ = ["design_excitation", "simulate_log", "write_program", "read_program", "truth_dict", "excitation_defaults",
+           "PROGRAM_COLUMNS"]
 
 PROGRAM_COLUMNS = ("t_s", "freq_Hz", "amplitude_T", "axis_x", "axis_y", "axis_z")
 
 
+def excitation_defaults(params: SwimmerParams, B0_T, *, f_max_Hz=None) -> dict:
+    """Scale-aware defaults of the experiment (module docstring), from the swimmer's mobility (SI).
+
+    Returns ``field_rate_Hz``, ``dt_max_s``, ``noise_pos_m``, ``segment_s`` and the numbers they come
+    from (``f_max_Hz`` — the fastest field, default 0.85 f_so —, ``step_out_Hz``, ``steer_rate_per_s``,
+    ``propulsion_per_turn_m``)."""
+    if not B0_T > 0:
+        raise ValueError(f"excitation_defaults: B0_T must be > 0; got {B0_T!r}")
+    M = np.asarray(mobility_at(params), dtype=float)
+    C, D = M[3:, 3:], M[:3, 3:]
+    m = float(np.linalg.norm(np.asarray(params.moment_body_A_m2)))
+    fso = float(f_step_out_Hz(params, B0_T))
+    fmax = float(f_max_Hz) if f_max_Hz is not None else 0.85 * fso
+    field_rate = max(200.0, math.ceil(40.0 * fmax / 10.0) * 10.0)
+    dt = min(2e-3, 0.1 / (m * B0_T * float(np.linalg.eigvalsh(0.5 * (C + C.T)).max())), 1.0 / (40.0 * max(fmax, 1e-12)))
+    pitch = abs(2.0 * math.pi * float(np.linalg.solve(C.T, D[0])[0]))  # 2π (D C⁻¹)_xx
+    noise = float(np.clip(0.04 * pitch, 0.5e-6, 50e-6))
+    kappa = 0.5 * float(C[2, 2]) * m * B0_T
+    segment = max(2.5, 5.0 / kappa)
+    return dict(field_rate_Hz=field_rate, dt_max_s=dt, noise_pos_m=noise, segment_s=segment, f_max_Hz=fmax,
+                step_out_Hz=fso, steer_rate_per_s=kappa, propulsion_per_turn_m=pitch)
+
+
 def design_excitation(params: SwimmerParams, *, B0_T, duration_s=60.0, fractions=(0.3, 0.45, 0.6, 0.72, 0.85),
-                      segment_s=2.5, ramp_s=0.3, seed=0, coils=None) -> FieldTable:
+                      segment_s=None, ramp_s=0.3, seed=0, coils=None) -> FieldTable:
     """Field program exciting C, D and A (see the module docstring); ValueError past coil limits.
 
     ``params`` the design model (one swimmer, at its actual viscosity), ``B0_T`` the
     field amplitude.  With ``coils`` (a :class:`helixjax.control.coils.HelmholtzCoils`, or
-    ``"default"``) the program is checked against the coil current/voltage limits.
+    ``"default"``) the program is checked against the coil current/voltage limits.  ``segment_s``
+    defaults to :func:`excitation_defaults` (2.5 s, or 5 steering time constants if longer).
     """
     if not duration_s > 0 or not B0_T > 0:
         raise ValueError("design_excitation: duration_s and B0_T must be > 0")
+    if segment_s is None:
+        segment_s = excitation_defaults(params, B0_T)["segment_s"]
+    if not segment_s > 0:
+        raise ValueError(f"design_excitation: segment_s must be > 0; got {segment_s!r}")
     if max(fractions) >= 1.0 or min(fractions) <= 0:
         raise ValueError("design_excitation: fractions of the step-out frequency must lie in (0, 1)")
     rng = np.random.default_rng(seed)
@@ -135,10 +184,27 @@ def truth_dict(params: SwimmerParams):
             "mobility": {"A": M[:3, :3].tolist(), "D": M[:3, 3:].tolist(), "C": M[3:, 3:].tolist()}}
 
 
-def simulate_log(params: SwimmerParams, program, *, duration_s=60.0, rate_Hz=30.0, field_rate_Hz=200.0,
-                 dt_max_s=2e-3, seed=0, noise_pos_m=50e-6, noise_angle_rad=0.01745, lost_fraction=0.0,
-                 outlier_fraction=0.0, position0_m=(0.0, 0.0, 0.0), meta_extra=None, field_fn=field_at) -> Log:
-    """Simulate ``program`` with the core plant and return a (noisy) :class:`Log` (not written)."""
+def _program_f_max(program):
+    if isinstance(program, FieldTable):
+        return float(np.max(np.abs(np.asarray(program.freq_Hz))))
+    return None
+
+
+def simulate_log(params: SwimmerParams, program, *, duration_s=60.0, rate_Hz=30.0, field_rate_Hz=None,
+                 dt_max_s=None, seed=0, noise_pos_m=50e-6, noise_angle_rad=0.01745, lost_fraction=0.0,
+                 outlier_fraction=0.0, position0_m=(0.0, 0.0, 0.0), meta_extra=None, field_fn=field_at,
+                 brownian=False) -> Log:
+    """Simulate ``program`` with the core plant and return a (noisy) :class:`Log` (not written).
+
+    ``field_rate_Hz`` and ``dt_max_s`` default to :func:`excitation_defaults` at the program's
+    fastest frequency (200 Hz and 2 ms for ``shm``); ``brownian`` adds the plant's thermal kicks
+    (PRNG key from ``seed``)."""
+    if field_rate_Hz is None or dt_max_s is None:
+        amp = np.asarray(program.amplitude_T) if isinstance(program, FieldTable) else None
+        B0 = float(np.max(amp)) if amp is not None and np.max(amp) > 0 else 1e-3
+        d = excitation_defaults(params, B0, f_max_Hz=_program_f_max(program))
+        field_rate_Hz = d["field_rate_Hz"] if field_rate_Hz is None else field_rate_Hz
+        dt_max_s = d["dt_max_s"] if dt_max_s is None else dt_max_s
     if not (duration_s > 0 and rate_Hz > 0 and field_rate_Hz > 0):
         raise ValueError("simulate_log: duration_s, rate_Hz and field_rate_Hz must be > 0")
     for nm, v in (("lost_fraction", lost_fraction), ("outlier_fraction", outlier_fraction)):
@@ -165,8 +231,9 @@ def simulate_log(params: SwimmerParams, program, *, duration_s=60.0, rate_Hz=30.
     b = B0 - (B0 @ x0) * x0
     roll = math.atan2(float(b @ z0), float(b @ y0))
     state0 = PlantState(jnp.asarray(position0_m, dtype=float), quat_from_angles(td0, ti0, roll))
-    cfg = RolloutConfig(dt_s=dt, substeps=sub, n_frames=n - 1, integrator="rkmk4")
-    tr = rollout(params, state0, cfg, command=(jnp.asarray(table), 2.0 / dt), field_fn=_field_fn)
+    cfg = RolloutConfig(dt_s=dt, substeps=sub, n_frames=n - 1, integrator="rkmk4", brownian=bool(brownian))
+    tr = rollout(params, state0, cfg, command=(jnp.asarray(table), 2.0 / dt), field_fn=_field_fn,
+                 key=jax.random.PRNGKey(int(seed)) if brownian else None)
     pos = np.asarray(tr.position_m)  # (n, 3)
     ax = np.asarray(rotate(jnp.asarray(tr.quat).T, jnp.broadcast_to(jnp.array([1.0, 0, 0])[:, None], (3, n))))
     td, ti = (np.asarray(a) for a in angles_from_axis(jnp.asarray(ax)))
@@ -191,7 +258,8 @@ def simulate_log(params: SwimmerParams, program, *, duration_s=60.0, rate_Hz=30.
             "net_weight_N": float(params.net_weight_N), "camera_rate_Hz": float(rate_Hz),
             "reference_viscosity_Pa_s": float(params.reference_viscosity_Pa_s),
             "tracking_noise_position_m": float(noise_pos_m), "tracking_noise_angle_rad": float(noise_angle_rad),
-            "field_rate_Hz": float(field_rate_Hz), "generator": "helixjax excite (simulated)", "seed": int(seed),
+            "field_rate_Hz": float(field_rate_Hz), "temperature_K": float(np.max(np.asarray(params.temperature_K))),
+            "brownian": bool(brownian), "generator": "helixjax excite (simulated)", "seed": int(seed),
             "lost_fraction": float(lost_fraction), "outlier_fraction": float(outlier_fraction),
             "outlier_frames": [int(i) for i in sorted(out_idx)], "truth": truth_dict(params)}
     meta.update(meta_extra or {})

@@ -1,0 +1,253 @@
+"""Likelihood with process noise: an extended Kalman filter over the identifier's rollout.
+
+At the micro scale thermal motion is not measurement noise: the body diffuses while it is
+driven (fluctuation–dissipation, the plant of :mod:`helixjax.integrate`), so the tracked pose
+is a random walk around the deterministic flow.  The multiple-shooting residuals of
+:mod:`.loss` treat all scatter as independent per frame; this module instead evaluates the
+exact-to-first-order (EKF) likelihood of the observations under the stochastic plant
+
+    x_{i+1} = Φ_dt(x_i; B) ⊞ ξ_i,   ξ_i ~ N(0, Q_b),   Q_b = 2 k_B T M(μ) dt     (eq. 3 + FDT)
+    y_k = h(x_k) + ε_k,             ε_k ~ N(0, diag(σ_p² I₃, σ_θ² I₂))
+
+(x = (p, q): O_G (m) and the body quaternion; Φ_dt one quaternion-RK4 step of the plant, as in
+:mod:`.loss`; ⊞ the kick of the core, p + R ξ_v, q ⊗ exp(ξ_ω); h the tracked point p + ℓ x_B
+and the axis angles θd, θi of eq. 32).
+
+**Filter.** Error state δ = (δp world, δφ body) ∈ R⁶, x ⊞ δ = (p + δp, q ⊗ exp δφ), scaled by
+(σ_p, σ_θ) so the covariance is O(1).  Prediction per integration step:
+P ← F P Fᵀ + G Q_b Gᵀ with F = ∂(Φ(x ⊞ δ) ⊟ Φ(x))/∂δ (forward-mode, 6 tangents) and
+G = blockdiag(R(q), I₃) — every substep, so the stiff magnetic locking of the roll contracts
+the thermal kicks exactly as in the plant.  Update at each valid frame (lost frames skip it):
+innovation e = y ⊖ h(x) (θd wrapped), S = H P Hᵀ + R_meas, Joseph-form covariance update.
+
+**Negative log-likelihood** (innovation form)
+
+    NLL = Σ_k valid [ ½ e_kᵀ S_k⁻¹ e_k + ½ log det S_k + (5/2) log 2π ]
+
+in units where the residuals are divided by σ (a θ-independent constant Σ log σ is dropped).
+Each multiple-shooting window (:mod:`.windows`) is one filter run, started from the window's
+reference pose with a diffuse prior (10 σ on position and axis, 0.5 rad on the unobserved
+roll), so the initial-pose nuisances of the shooting fit are integrated out instead of
+fitted.  Windows of all logs are stacked on one axis and vmapped: the likelihood is batched
+over logs, jit-compiled, differentiable in θ (reverse mode through ``lax.scan`` with a
+checkpoint per frame, or forward mode for the Fisher information, :func:`fisher_terms`).
+
+Zero temperature gives Q_b = 0: the filter then tracks the deterministic flow from a diffuse
+initial state, and its likelihood is the deterministic residual likelihood with the initial
+pose marginalised (tests/test_kalman.py checks it against the Gauss–Newton profile).
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+import jax
+import jax.numpy as jnp
+
+from helixjax import kernels as kc
+from helixjax.integrate import plant_rates_of_field, step_with_fields
+from helixjax.plant import plant_kernel
+from helixjax.rotations import angles_from_axis
+from helixjax.swimmer import BOLTZMANN_J_PER_K, SwimmerParams
+
+from .loss import initial_state
+from .parametrization import known_factors, mobility_from_theta, tracked_offset_m
+from .windows import WindowData, WindowSpec
+
+__all__ = ["KalmanConfig", "ekf_update", "ekf_predict_linear", "window_nll", "kalman_nll", "kalman_nll_terms",
+           "fisher_terms", "check_uniform", "INTEGRATOR", "LOG_2PI"]
+
+INTEGRATOR = "qrk4"  # the identifier's integrator (identify/loss.py)
+LOG_2PI = float(np.log(2.0 * np.pi))
+
+
+class KalmanConfig(NamedTuple):
+    """Static settings of the filter (hashable, never traced)."""
+
+    prior_pos_sigmas: float = 10.0  # initial position std, in σ_p
+    prior_angle_sigmas: float = 10.0  # initial axis std, in σ_θ
+    prior_roll_rad: float = 0.5  # initial roll std (rad); the magnet locks to the field within ms
+    checkpoint: bool = True  # rematerialise each frame's substeps in reverse mode (bounded memory)
+
+
+# ------------------------------------------------------------------------------------------------
+# Generic EKF pieces (any state manifold: ``retract(x, δ)``; used by the plant filter and the tests)
+# ------------------------------------------------------------------------------------------------
+
+
+def ekf_update(x, P, y, mask, h_fn, retract, innov):
+    """One masked EKF measurement update; returns (x⁺, P⁺, nll_k).
+
+    ``h_fn(x) -> ŷ`` (m,), ``innov(y, ŷ) -> e`` (angle wrapping), ``retract(x, δ)`` the state
+    perturbation; measurement noise is the identity (residuals pre-scaled by σ).
+    nll_k = ½ eᵀS⁻¹e + ½ log det S + (m/2) log 2π where ``mask`` is 1, else 0 (and no update).
+    """
+    n = P.shape[0]
+    zero = jnp.zeros(n, dtype=P.dtype)
+    hd = lambda d: h_fn(retract(x, d))  # noqa: E731
+    yhat = hd(zero)
+    H = jax.jacfwd(hd)(zero)
+    e = innov(y, yhat)
+    m = e.shape[0]
+    S = H @ P @ H.T + jnp.eye(m, dtype=P.dtype)
+    L = jnp.linalg.cholesky(S)
+    w = jax.scipy.linalg.solve_triangular(L, e, lower=True)
+    nll = 0.5 * w @ w + jnp.sum(jnp.log(jnp.diagonal(L))) + 0.5 * m * LOG_2PI
+    K = jax.scipy.linalg.cho_solve((L, True), H @ P).T  # P Hᵀ S⁻¹
+    IKH = jnp.eye(n, dtype=P.dtype) - K @ H
+    P_new = IKH @ P @ IKH.T + K @ K.T
+    x_new = retract(x, K @ e)
+    sel = mask > 0
+    x_out = jax.tree_util.tree_map(lambda a, b: jnp.where(sel, a, b), x_new, x)
+    return x_out, jnp.where(sel, 0.5 * (P_new + P_new.T), P), jnp.where(sel, nll, 0.0)
+
+
+def ekf_predict_linear(x, P, F, Q):
+    """Linear prediction x ← F x, P ← F P Fᵀ + Q (the linear-Gaussian reference of the tests)."""
+    return F @ x, F @ P @ F.T + Q
+
+
+# ------------------------------------------------------------------------------------------------
+# The plant filter (one window)
+# ------------------------------------------------------------------------------------------------
+
+
+def _qmul(a, b):
+    return jnp.stack(kc.quat_mul(tuple(a), tuple(b)))
+
+
+def _retract(x, d, sig):
+    """(p + σ_p δp, q ⊗ exp(σ_θ δφ)) — δ in noise units."""
+    p, q = x
+    dq = jnp.stack(kc.quat_exp(tuple(sig[1] * d[3:])))
+    return p + sig[0] * d[:3], _qmul(q, dq)
+
+
+def _boxminus(x1, x0, sig):
+    """δ with x1 ≈ x0 ⊞ δ (first order; exact derivative at δ = 0), noise units."""
+    dq = _qmul(kc.quat_conj(tuple(x0[1])), x1[1])
+    sgn = jnp.where(dq[0] < 0, -1.0, 1.0)
+    return jnp.concatenate([(x1[0] - x0[0]) / sig[0], 2.0 * sgn * dq[1:] / sig[1]])
+
+
+def _measure(x, ell):
+    """Tracked point p + ℓ x_B (m) and (θd, θi) (rad)."""
+    p, q = x
+    xb = jnp.stack(kc.rotate(tuple(q), (1.0, 0.0, 0.0)))
+    td, ti = angles_from_axis(xb)
+    return jnp.concatenate([p + ell * xb, jnp.stack([td, ti])])
+
+
+def _innovation(y, yhat, sig):
+    dd = y[3] - yhat[3]
+    dd = jnp.arctan2(jnp.sin(dd), jnp.cos(dd))
+    return jnp.concatenate([(y[:3] - yhat[:3]) / sig[0], jnp.stack([dd, y[4] - yhat[4]]) / sig[1]])
+
+
+def window_nll(M_mu, moment_A_m2, weight_N, ell_m, temperature_K, field, obs, mask, x0, sig, *, dt, substeps,
+               cfg: KalmanConfig = KalmanConfig()):
+    """Filter NLL of one window (scalar) — see the module docstring.
+
+    ``M_mu`` (6, 6) the mobility at the window's viscosity; ``field`` (3, 2S+1) the field at the
+    stage times k dt/2 (T); ``obs`` (5, J) observed tracked point (m) and θd, θi (rad), one per
+    output frame; ``mask`` (J,); ``x0`` = (p (3,), q (4,)) the reference start; ``sig`` (2,)
+    σ_p (m), σ_θ (rad).  Returns (nll, per-frame nll (J,))."""
+    dtype = field.dtype
+    zeros3 = jnp.zeros(3, dtype)
+    params = SwimmerParams(M_mu, jnp.ones((), dtype), jnp.ones((), dtype),
+                           jnp.stack([jnp.zeros((), dtype), moment_A_m2, jnp.zeros((), dtype)]), weight_N,
+                           zeros3, zeros3, jnp.zeros((3, 3), dtype), temperature_K)
+    pk = plant_kernel(params, M_mu)
+    rates_b = plant_rates_of_field(pk)
+    Qb = 2.0 * BOLTZMANN_J_PER_K * temperature_K * dt * M_mu  # body-frame kick covariance (SI)
+    inv_s = jnp.concatenate([jnp.full(3, 1.0 / sig[0]), jnp.full(3, 1.0 / sig[1])])
+    retract = lambda x, d: _retract(x, d, sig)  # noqa: E731
+
+    def step(x, g):
+        fields = tuple(kc.unstack(jax.lax.dynamic_index_in_dim(field, 2 * g + j, axis=1, keepdims=False))
+                       for j in range(3))
+        p, q = step_with_fields(INTEGRATOR, rates_b, kc.unstack(x[0]), kc.unstack(x[1]), dt, fields)
+        return jnp.stack(p), jnp.stack(q)
+
+    def substep(carry, g):
+        x, P = carry
+        x1 = step(x, g)
+        F = jax.jacfwd(lambda d: _boxminus(step(retract(x, d), g), x1, sig))(jnp.zeros(6, dtype))
+        R = jnp.stack([jnp.stack(r) for r in kc.quat_to_rows(kc.unstack(x1[1]))])
+        G = jax.scipy.linalg.block_diag(R, jnp.eye(3, dtype=dtype)) * inv_s[:, None]
+        P = F @ P @ F.T + G @ Qb @ G.T
+        return (x1, 0.5 * (P + P.T)), None
+
+    def propagate(x, P, k):
+        (x, P), _ = jax.lax.scan(substep, (x, P), k * substeps + jnp.arange(substeps))
+        return x, P
+
+    if cfg.checkpoint:
+        propagate = jax.checkpoint(propagate)
+    h_fn = lambda x: _measure(x, ell_m)  # noqa: E731
+    innov = lambda y, yh: _innovation(y, yh, sig)  # noqa: E731
+    # δ = (δp, roll about x_B, tilts about y_B, z_B) in noise units; the roll prior is given in rad
+    P0 = jnp.diag(jnp.concatenate([jnp.full(3, cfg.prior_pos_sigmas**2, dtype),
+                                   jnp.atleast_1d((cfg.prior_roll_rad / sig[1]) ** 2).astype(dtype),
+                                   jnp.full(2, cfg.prior_angle_sigmas**2, dtype)]))
+    J = obs.shape[1]
+
+    def frame(carry, k):
+        x, P = carry
+        x, P, nll = ekf_update(x, P, obs[:, k], mask[k], h_fn, retract, innov)
+        x, P = propagate(x, P, k)  # after the last frame: unused (the field table covers it)
+        return (x, P), nll
+
+    (_, _), nlls = jax.lax.scan(frame, (x0, P0), jnp.arange(J))
+    return jnp.sum(nlls), nlls
+
+
+def check_uniform(data: WindowData):
+    """ValueError unless every observation sits on an output frame (a uniform camera, the
+    layout the filter updates at): idx0 = frame index and zero interpolation weight."""
+    idx0, w, mask = np.asarray(data.idx0), np.asarray(data.w), np.asarray(data.mask)
+    J = idx0.shape[0]
+    ok = (np.abs(w) < 1e-6) & (idx0 == np.arange(J)[:, None])
+    if not np.all(ok | (mask == 0)):
+        raise ValueError("--estimator kalman needs a uniform camera rate (observations on the frame grid of the "
+                         "log's median period); use --estimator shooting for jittered frame times")
+
+
+def _window_params(par, spec: WindowSpec, theta, data: WindowData, base, temperature_K, log_T_factor):
+    """Per-window (M(μ) (N, 6, 6), moment (N,), weight (N,), ℓ (), T (N,), x0 batched)."""
+    M = mobility_from_theta(par, theta, base)
+    fv, fm, fw = known_factors(par, theta)
+    mu = data.viscosity * fv
+    M_mu = M[None] * (base.reference_viscosity_Pa_s / mu)[:, None, None]
+    ell = tracked_offset_m(par, theta, base)
+    x0 = initial_state(data, jnp.zeros((6, spec.n_windows)), ell)
+    T = temperature_K * jnp.exp(log_T_factor)
+    return M_mu, data.moment * fm, data.weight * fw, ell, T, (x0.position_m.T, x0.quat.T)
+
+
+def kalman_nll_terms(par, spec: WindowSpec, theta, data: WindowData, base, temperature_K, log_T_factor=0.0,
+                     cfg: KalmanConfig = KalmanConfig()):
+    """Per-frame NLL (N, J) of every window (all logs stacked on N; vmapped)."""
+    M_mu, mom, W, ell, T, x0 = _window_params(par, spec, theta, data, base, temperature_K, log_T_factor)
+    obs = jnp.concatenate([data.obs_pos, data.obs_ang])  # (5, J, N)
+    f = lambda M, m, w, t, fld, ob, mk, p0, q0: window_nll(  # noqa: E731
+        M, m, w, ell, t, fld, ob, mk, (p0, q0), data.sigma, dt=spec.dt_s, substeps=spec.substeps, cfg=cfg)[1]
+    return jax.vmap(f, in_axes=(0, 0, 0, 0, 2, 2, 1, 0, 0))(M_mu, mom, W, T, data.field, obs, data.mask, *x0)
+
+
+def kalman_nll(par, spec, theta, data, base, temperature_K, log_T_factor=0.0, cfg: KalmanConfig = KalmanConfig()):
+    """Total filter NLL (scalar) over every window of every log; jit/grad-safe in θ, log_T_factor."""
+    return jnp.sum(kalman_nll_terms(par, spec, theta, data, base, temperature_K, log_T_factor, cfg))
+
+
+def fisher_terms(par, spec, theta, data, base, temperature_K, log_T_factor=0.0, cfg: KalmanConfig = KalmanConfig()):
+    """(NLL, gradient (n,), observed-information Hessian (n, n)) of :func:`kalman_nll` over
+    (θ, log_T_factor) stacked: forward-over-reverse (``jax.hessian``)."""
+    def f(u):
+        return kalman_nll(par, spec, u[:-1], data, base, temperature_K, u[-1], cfg)
+
+    u = jnp.concatenate([jnp.asarray(theta), jnp.atleast_1d(jnp.asarray(log_T_factor, dtype=jnp.result_type(theta)))])
+    v, g = jax.value_and_grad(f)(u)
+    H = jax.jacfwd(jax.grad(f))(u)
+    return v, g, H

@@ -1,0 +1,108 @@
+"""The Kalman-filter likelihood of identify/kalman.py: exactness, limits, gradients, transformations."""
+
+import numpy as np
+import pytest
+import jax
+import jax.numpy as jnp
+
+from helixjax.identify import FitConfig, design_excitation, prepare, simulate_log
+from helixjax.identify.kalman import KalmanConfig, ekf_predict_linear, ekf_update, kalman_nll
+from helixjax.identify.loss import residuals
+from helixjax.model_file import model_from_mobility
+from helixjax.presets import preset
+
+jax.config.update("jax_enable_x64", True)
+
+
+def _linear_filter_nll(x0, P0, F, Q, H, ys, mask):
+    h = lambda x: H @ x  # noqa: E731
+    retract = lambda x, d: x + d  # noqa: E731
+    innov = lambda y, yh: y - yh  # noqa: E731
+
+    def step(carry, inp):
+        x, P = carry
+        y, m = inp
+        x, P, nll = ekf_update(x, P, y, m, h, retract, innov)
+        x, P = ekf_predict_linear(x, P, F, Q)
+        return (x, P), nll
+
+    (_, _), nlls = jax.lax.scan(step, (x0, P0), (ys, mask))
+    return jnp.sum(nlls)
+
+
+def _exact_nll(x0, P0, F, Q, H, ys, mask):
+    """−log p(y_observed) of the stacked Gaussian (dense covariance), the reference."""
+    n, K = len(x0), ys.shape[0]
+    Fk = [np.linalg.matrix_power(F, k) for k in range(K)]
+    mean = np.concatenate([H @ Fk[k] @ x0 for k in range(K)])
+    m = H.shape[0]
+    cov = np.zeros((K * m, K * m))
+    for i in range(K):
+        for j in range(K):
+            # Cov(x_i, x_j) = F^i P0 F^jᵀ + Σ_{l < min(i,j)} F^{i-1-l} Q F^{j-1-l}ᵀ
+            c = Fk[i] @ P0 @ Fk[j].T
+            for l in range(min(i, j)):
+                c = c + Fk[i - 1 - l] @ Q @ Fk[j - 1 - l].T
+            cov[i * m:(i + 1) * m, j * m:(j + 1) * m] = H @ c @ H.T + (np.eye(m) if i == j else 0.0)
+    keep = np.repeat(np.asarray(mask) > 0, m)
+    r = ys.reshape(-1)[keep] - mean[keep]
+    C = cov[np.ix_(keep, keep)]
+    _, logdet = np.linalg.slogdet(C)
+    return 0.5 * r @ np.linalg.solve(C, r) + 0.5 * logdet + 0.5 * keep.sum() * np.log(2 * np.pi)
+
+
+def test_ekf_is_exact_on_a_linear_gaussian_model_with_lost_frames():
+    rng = np.random.default_rng(0)
+    F = np.array([[0.9, 0.2, 0.0], [-0.1, 0.95, 0.1], [0.0, 0.05, 0.8]])
+    Q = np.diag([0.3, 0.1, 0.2])
+    H = np.array([[1.0, 0.0, 0.5], [0.0, 1.0, 0.0]])
+    x0, P0 = np.array([0.5, -1.0, 2.0]), np.diag([2.0, 1.0, 0.5])
+    K = 12
+    ys = rng.normal(size=(K, 2))
+    mask = np.ones(K)
+    mask[[3, 7]] = 0  # lost frames: no update, no likelihood term
+    got = _linear_filter_nll(*(jnp.asarray(a) for a in (x0, P0, F, Q, H, ys, mask)))
+    assert float(got) == pytest.approx(_exact_nll(x0, P0, F, Q, H, ys, mask), rel=1e-10)
+    # gradient of the filter NLL in Q (the process-noise level) against central differences
+    g = jax.grad(lambda s: _linear_filter_nll(jnp.asarray(x0), jnp.asarray(P0), jnp.asarray(F), s * jnp.asarray(Q),
+                                              jnp.asarray(H), jnp.asarray(ys), jnp.asarray(mask)))(1.0)
+    h = 1e-5
+    fd = (_exact_nll(x0, P0, F, (1 + h) * Q, H, ys, mask) - _exact_nll(x0, P0, F, (1 - h) * Q, H, ys, mask)) / (2 * h)
+    assert float(g) == pytest.approx(fd, rel=1e-6)
+
+
+@pytest.fixture(scope="module")
+def shm_problem():
+    """A short noisy shm log cut into 0.5 s windows (the identifier's layout)."""
+    p, info = preset("shm")
+    prog = design_excitation(p, B0_T=info.B0_T, duration_s=1.0, seed=0)
+    lg = simulate_log(p, prog, duration_s=1.0, rate_Hz=30.0, seed=1)
+    init = model_from_mobility(np.asarray(p.mobility_ref), reference_viscosity_Pa_s=info.reference_viscosity_Pa_s,
+                               magnetic_moment_A_m2=info.magnetic_moment_A_m2, operating_frequency_Hz=2.3)
+    logs, par, base, data, spec, th0, Z0, knowns = prepare([lg], FitConfig(window_s=0.5, progress=False, init=init))
+    return par, base, data, spec, jnp.asarray(th0), Z0
+
+
+def test_zero_temperature_tight_prior_is_the_deterministic_residual_likelihood(shm_problem):
+    par, base, data, spec, th, Z0 = shm_problem
+    tight = KalmanConfig(prior_pos_sigmas=1e-7, prior_angle_sigmas=1e-7, prior_roll_rad=1e-9)
+    T0 = jnp.zeros(spec.n_windows)
+    nll = kalman_nll(par, spec, th, data, base, T0, 0.0, tight)
+    r, _ = residuals(par, spec, th, Z0, data, base)
+    n_valid = float(jnp.sum(data.mask))
+    ref = 0.5 * float(jnp.sum(r * r)) + 2.5 * n_valid * np.log(2 * np.pi)
+    assert float(nll) == pytest.approx(ref, rel=1e-7)
+
+
+def test_filter_nll_gradient_matches_finite_differences_and_jit_matches_eager(shm_problem):
+    par, base, data, spec, th, _ = shm_problem
+    T = jnp.full(spec.n_windows, 2.0e4)  # hot enough that the process noise matters at the shm scale
+    f = lambda t: kalman_nll(par, spec, t, data, base, T)  # noqa: E731
+    fj = jax.jit(f)
+    u = jnp.asarray(np.random.default_rng(2).normal(size=par.n)) * 0.01
+    g = jax.grad(fj)(th + u)
+    d = jnp.zeros(par.n).at[0].set(1.0).at[par.index("L_wz_wx")].set(0.5)  # c11 scale and the c13 coupling
+    h = 1e-5
+    fd = (fj(th + u + h * d) - fj(th + u - h * d)) / (2 * h)
+    assert float(g @ d) == pytest.approx(float(fd), rel=1e-5)
+    assert float(fj(th + u)) == pytest.approx(float(f(th + u)), rel=1e-12)
