@@ -62,6 +62,7 @@ def main():
     jax.config.update("jax_enable_x64", True)
     import jax.numpy as jnp
 
+    from helixjax.compile_options import jit_fast_compile
     from helixjax.identify import FitConfig, design_excitation, fit_logs, fit_windows_batch, simulate_log
     from helixjax.identify import api, fit as F
     from helixjax.identify.excite import excitation_defaults
@@ -98,8 +99,8 @@ def main():
         fw = data.mask
         c_shoot = _timed(lambda t: F.cost_jit(par, spec, 3.0, "huber", t, Z, data, base, fw), th)
         c_normal = _timed(lambda t: F.normal_jit(par, spec, t, Z, data, base, fw, 3.0, "huber").Hgg, th)
-        knll = jax.jit(lambda t: kalman_nll(par, spec, t, data, base, T))
-        kgrad = jax.jit(jax.grad(lambda t: kalman_nll(par, spec, t, data, base, T)))
+        knll = jit_fast_compile(lambda t: kalman_nll(par, spec, t, data, base, T))
+        kgrad = jit_fast_compile(jax.grad(lambda t: kalman_nll(par, spec, t, data, base, T)))
         c_knll = _timed(knll, th)
         c_kgrad = _timed(kgrad, th)
         out["cost"] = dict(n_windows=spec.n_windows, substeps=spec.substeps, n_theta=par.n,

@@ -34,7 +34,12 @@ checkpoint per frame, or forward mode for the Fisher information, :func:`fisher_
 
 Zero temperature gives Q_b = 0: the filter then tracks the deterministic flow from a diffuse
 initial state, and its likelihood is the deterministic residual likelihood with the initial
-pose marginalised (tests/test_kalman.py checks it against the Gauss–Newton profile).
+pose marginalised; with a tight prior it is exactly the shooting residual likelihood ½Σr² + const
+at the window's reference start (tests/test_kalman.py).
+
+Compile with :func:`helixjax.compile_options.jit_fast_compile` (as the shooting fit does): with
+XLA:CPU's newer MLIR fusion emitters the forward-mode Jacobian of the RK4 step inside the scans
+fuses into a program that does not finish in minutes; the classic emitters run it in seconds.
 """
 
 from __future__ import annotations
@@ -158,7 +163,10 @@ def window_nll(M_mu, moment_A_m2, weight_N, ell_m, temperature_K, field, obs, ma
     params = SwimmerParams(M_mu, jnp.ones((), dtype), jnp.ones((), dtype),
                            jnp.stack([jnp.zeros((), dtype), moment_A_m2, jnp.zeros((), dtype)]), weight_N,
                            zeros3, zeros3, jnp.zeros((3, 3), dtype), temperature_K)
-    pk = plant_kernel(params, M_mu)
+    # a run-time 1.0 (not foldable): the plant kernel divides the stage rates by it so that XLA
+    # materialises them once instead of recomputing them in every consumer (helixjax.rollout)
+    one = 1.0 + 0.0 * field[0, 0]
+    pk = plant_kernel(params, M_mu, one)
     rates_b = plant_rates_of_field(pk)
     Qb = 2.0 * BOLTZMANN_J_PER_K * temperature_K * dt * M_mu  # body-frame kick covariance (SI)
     inv_s = jnp.concatenate([jnp.full(3, 1.0 / sig[0]), jnp.full(3, 1.0 / sig[1])])

@@ -30,6 +30,7 @@ import numpy as np
 import jax
 import jax.numpy as jnp
 
+from helixjax.compile_options import jit_fast_compile
 from helixjax.model_file import model_from_mobility
 from helixjax.swimmer import BOLTZMANN_J_PER_K
 
@@ -92,7 +93,7 @@ def _programs(par, spec, kcfg):
         def f(u, data, base, T):
             return kalman_nll(par, spec, u[:-1], data, base, T, u[-1], kcfg)
 
-        _NLL_CACHE[key] = (jax.jit(f), jax.jit(jax.value_and_grad(f)), jax.jit(jax.hessian(f)))
+        _NLL_CACHE[key] = (jit_fast_compile(f), jit_fast_compile(jax.value_and_grad(f)), jit_fast_compile(jax.hessian(f)))
     return _NLL_CACHE[key]
 
 
@@ -249,8 +250,8 @@ def fit_kalman_batch(datas, par, spec, base, temperature_K, *, kalman_config: Ka
     key = (par, spec, kalman_config)
     if key not in _BATCH_CACHE:
         f = lambda t, d, T: kalman_nll(par, spec, t, d, base, T, 0.0, kalman_config)  # noqa: E731
-        _BATCH_CACHE[key] = (jax.jit(jax.vmap(jax.value_and_grad(f), in_axes=(0, 0, None))),
-                             jax.jit(jax.vmap(jax.hessian(f), in_axes=(0, 0, None))))
+        _BATCH_CACHE[key] = (jit_fast_compile(jax.vmap(jax.value_and_grad(f), in_axes=(0, 0, None))),
+                             jit_fast_compile(jax.vmap(jax.hessian(f), in_axes=(0, 0, None))))
     vg, hess = _BATCH_CACHE[key]
     B = datas.mask.shape[0]
     th = np.zeros((B, par.n)) if theta0 is None else np.array(theta0, dtype=float)

@@ -53,3 +53,31 @@ def test_excite_rejects_bad_arguments(tmp_path, capsys):
     assert rc == 2 and "error" in capsys.readouterr().err
     rc = main(["excite", "-o", str(tmp_path / "r2"), "--duration-s", "2", "--lost-fraction", "1.5"])
     assert rc == 2
+
+
+def test_scale_aware_defaults_keep_shm_and_follow_the_abf_field():
+    from helixjax.identify.excite import excitation_defaults
+
+    p, info = preset("shm")
+    d = excitation_defaults(p, info.B0_T)
+    # the former fixed defaults, now derived: 200 Hz field, 2 ms step, 50 µm tracking noise, 2.5 s segments
+    assert (d["field_rate_Hz"], d["dt_max_s"], d["noise_pos_m"], d["segment_s"]) == (200.0, 2e-3, 50e-6, 2.5)
+    p, info = preset("abf")
+    d = excitation_defaults(p, info.B0_T)
+    # ≥ 40 samples per turn of the fastest field (0.85 f_so), a tenth of the magnetic alignment time
+    assert d["field_rate_Hz"] >= 40 * 0.85 * info.step_out_Hz
+    assert d["dt_max_s"] <= 0.1 / (info.magnetic_moment_A_m2 * info.B0_T * 2.0e18)  # c11 ≈ 2.03e18
+    assert 0.5e-6 <= d["noise_pos_m"] < 1e-6
+
+
+def test_excite_abf_with_defaults_writes_a_valid_brownian_log(tmp_path):
+    out = tmp_path / "abf"
+    rc = main(["excite", "--preset", "abf", "-o", str(out), "--duration-s", "0.5", "--seed", "2"])
+    assert rc == 0
+    lg = read_log(out)  # the reader enforces ≥ 20 field samples per rotation
+    fr = field_frequency_Hz(lg.field_t_s, lg.field_B_T)
+    assert np.all(1.0 / (fr * np.diff(lg.field_t_s)) >= 20)
+    _, info = preset("abf")
+    assert fr.max() < info.step_out_Hz
+    assert lg.meta["brownian"] is True and lg.meta["temperature_K"] == info.temperature_K
+    assert lg.meta["tracking_noise_position_m"] < 1e-6

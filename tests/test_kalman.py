@@ -5,11 +5,13 @@ import pytest
 import jax
 import jax.numpy as jnp
 
+from helixjax.compile_options import jit_fast_compile
 from helixjax.identify import FitConfig, design_excitation, prepare, simulate_log
-from helixjax.identify.kalman import KalmanConfig, ekf_predict_linear, ekf_update, kalman_nll
+from helixjax.identify.kalman import KalmanConfig, ekf_predict_linear, ekf_update, kalman_nll, window_nll
 from helixjax.identify.loss import residuals
 from helixjax.model_file import model_from_mobility
 from helixjax.presets import preset
+from helixjax.rotations import quat_from_angles
 
 jax.config.update("jax_enable_x64", True)
 
@@ -87,7 +89,7 @@ def test_zero_temperature_tight_prior_is_the_deterministic_residual_likelihood(s
     par, base, data, spec, th, Z0 = shm_problem
     tight = KalmanConfig(prior_pos_sigmas=1e-7, prior_angle_sigmas=1e-7, prior_roll_rad=1e-9)
     T0 = jnp.zeros(spec.n_windows)
-    nll = kalman_nll(par, spec, th, data, base, T0, 0.0, tight)
+    nll = jit_fast_compile(lambda t: kalman_nll(par, spec, t, data, base, T0, 0.0, tight))(th)
     r, _ = residuals(par, spec, th, Z0, data, base)
     n_valid = float(jnp.sum(data.mask))
     ref = 0.5 * float(jnp.sum(r * r)) + 2.5 * n_valid * np.log(2 * np.pi)
@@ -98,11 +100,27 @@ def test_filter_nll_gradient_matches_finite_differences_and_jit_matches_eager(sh
     par, base, data, spec, th, _ = shm_problem
     T = jnp.full(spec.n_windows, 2.0e4)  # hot enough that the process noise matters at the shm scale
     f = lambda t: kalman_nll(par, spec, t, data, base, T)  # noqa: E731
-    fj = jax.jit(f)
+    fj = jit_fast_compile(f)  # (plain jax.jit: see the kalman module docstring)
     u = jnp.asarray(np.random.default_rng(2).normal(size=par.n)) * 0.01
-    g = jax.grad(fj)(th + u)
+    g = jit_fast_compile(jax.grad(f))(th + u)
     d = jnp.zeros(par.n).at[0].set(1.0).at[par.index("L_wz_wx")].set(0.5)  # c11 scale and the c13 coupling
     h = 1e-5
     fd = (fj(th + u + h * d) - fj(th + u - h * d)) / (2 * h)
     assert float(g @ d) == pytest.approx(float(fd), rel=1e-5)
-    assert float(fj(th + u)) == pytest.approx(float(f(th + u)), rel=1e-12)
+
+
+def test_window_filter_jit_equals_eager():
+    p, info = preset("shm")
+    M = np.asarray(p.mobility_ref)
+    J, sub = 3, 2
+    dt = 1.0 / 30.0 / sub
+    t = np.arange(2 * J * sub + 1) * 0.5 * dt
+    field = jnp.asarray(np.stack([np.zeros_like(t), info.B0_T * np.cos(4 * np.pi * t), info.B0_T * np.sin(4 * np.pi * t)]))
+    obs = jnp.asarray(np.random.default_rng(3).normal(size=(5, J)) * np.array([50e-6] * 3 + [0.02] * 2)[:, None])
+    x0 = (jnp.zeros(3), quat_from_angles(0.0, 0.0, 0.0))
+    sig = jnp.asarray([50e-6, 0.01745])
+    f = lambda fld: window_nll(jnp.asarray(M), 0.0135, 8e-4, 0.0, 293.0, fld, obs, jnp.asarray([1.0, 0.0, 1.0]), x0, sig,  # noqa: E731
+                               dt=dt, substeps=sub)[0]
+    with jax.disable_jit():
+        eager = float(f(field))
+    assert float(jit_fast_compile(f)(field)) == pytest.approx(eager, rel=1e-12)
