@@ -130,7 +130,7 @@ def main():
 
     # 3. coverage
     cov_out = []
-    for tf in (float(x) for x in args.t_factors.split(",")):
+    for tf in (float(x) for x in args.t_factors.split(",") if args.seeds > 0):
         logs = [log(1000 + s, tf) for s in range(args.seeds)]
         for win in (float(x) for x in args.windows.split(",")):
             cfg = FitConfig(init=init, progress=False, window_s=win)
