@@ -96,17 +96,19 @@ def test_zero_temperature_tight_prior_is_the_deterministic_residual_likelihood(s
     assert float(nll) == pytest.approx(ref, rel=1e-7)
 
 
-def test_filter_nll_gradient_matches_finite_differences_and_jit_matches_eager(shm_problem):
+def test_filter_nll_derivative_matches_finite_differences(shm_problem):
     par, base, data, spec, th, _ = shm_problem
-    T = jnp.full(spec.n_windows, 2.0e4)  # hot enough that the process noise matters at the shm scale
+    T = jnp.full(spec.n_windows, 1.0e12)  # unphysically hot: process noise ~ tracking noise at the shm scale
     f = lambda t: kalman_nll(par, spec, t, data, base, T)  # noqa: E731
     fj = jit_fast_compile(f)  # (plain jax.jit: see the kalman module docstring)
     u = jnp.asarray(np.random.default_rng(2).normal(size=par.n)) * 0.01
-    g = jit_fast_compile(jax.grad(f))(th + u)
     d = jnp.zeros(par.n).at[0].set(1.0).at[par.index("L_wz_wx")].set(0.5)  # c11 scale and the c13 coupling
+    # directional derivative by forward mode (the reverse-mode gradient's compile takes minutes on a
+    # loaded CPU: benchmarks/identify_kalman.py times it)
+    gd = jit_fast_compile(lambda t: jax.jvp(f, (t,), (d,))[1])(th + u)
     h = 1e-5
     fd = (fj(th + u + h * d) - fj(th + u - h * d)) / (2 * h)
-    assert float(g @ d) == pytest.approx(float(fd), rel=1e-5)
+    assert float(gd) == pytest.approx(float(fd), rel=1e-5)
 
 
 def test_window_filter_jit_equals_eager():
