@@ -3,8 +3,9 @@
 ``--preset abf`` runs the same pipeline on the micro swimmer (a 25 µm artificial bacterial
 flagellum in water): Brownian motion in the excitation log and in every rollout, the
 excitation's field sampling and tracking noise from the swimmer (identify.excite's
-scale-aware defaults), identification with the Kalman-filter likelihood when the thermal
-noise is not negligible (``--estimator auto``), and the paper's paths, starts, gains and
+scale-aware defaults), identification by the multiple-shooting fit (the report says how large the Brownian
+spread is against the tracking noise; the Kalman-filter likelihood, ``identify --estimator
+kalman``, is too slow to fit within a demo), and the paper's paths, starts, gains and
 tolerances carried to the swimmer (helixjax.scale: a 100 µm line); the report is in µm.
 
 1. **excite** — design an identification experiment (frequency steps, steering sweeps in both
@@ -88,14 +89,16 @@ def run_demo(out="out/demo", seed=0, duration_s=60.0, progress=True, tune_steps=
     cfg = FitConfig(progress=progress)
     fit = fit_logs(logs, cfg)
     estimator = "shooting"
-    if info.brownian:  # thermal noise: the Kalman likelihood where it is not negligible (identify --estimator auto)
-        from helixjax.identify.kalman_fit import choose_estimator, fit_kalman
+    if info.brownian:  # thermal noise: say how large it is against the tracking noise (identify --estimator auto)
+        from helixjax.identify.kalman_fit import choose_estimator
 
-        estimator, ratio = choose_estimator(fit, logs, cfg)
-        print(f"[demo] Brownian spread over a {cfg.window_s:g} s window = {ratio:.2g} × the tracking noise → "
-              f"estimator {estimator}", flush=True)
-        if estimator == "kalman":
-            fit = fit_kalman(logs, cfg, start=fit)
+        choice, ratio = choose_estimator(fit, logs, cfg)
+        estimator = f"shooting; Brownian spread over a {cfg.window_s:g} s window = {ratio:.2g} × the tracking noise"
+        if choice == "kalman":
+            # the Kalman likelihood (identify --estimator kalman) is the right one here, but its
+            # fit's Hessian compiles for many minutes on CPU (docs/identify.md): not in a demo
+            estimator += " (the Kalman estimator would be the right likelihood; its fit is too slow for the demo)"
+        print(f"[demo] {estimator}", flush=True)
     model_path = os.path.join(out, "model.json")
     write_model(model_path, fit.model)
     t_identify = time.perf_counter() - t0
