@@ -477,18 +477,14 @@ def _leading_directions(cov, ident, m):
     return U
 
 
-def _finish(par, base, spec, config, logs, knowns, st, data, fw, n_out, verdict_=None):
-    _, s2, cov, ident, ev = _theta_information(par, spec, st.ne, fw)
-    fw = np.asarray(fw)
-    r = np.asarray(st.ne.r)
-    theta = np.asarray(st.theta)
-    names, v, G, M = _physical_and_jacobian(par, theta, base, knowns, with_mobility=True)
-    vals = dict(zip(names, (float(x) for x in v)))
-    warnings = []
-    if verdict_ is not None and not verdict_.converged:
-        warnings.append(verdict_.message)
+def angles_and_errors(par, theta, base, knowns, config, spec, logs, cov, ident, names, vals, G, warnings):
+    """The compensation angles (δθi, δθd, or null where the swimmer cannot hold altitude) at the
+    logs' operating point appended to ``names``/``vals`` (in place) and the standard errors of
+    every physical value by the delta method through its Jacobian ``G`` (NaN where not excited).
+    Shared by the shooting fit and the Kalman fit; returns ``(names, comp, cv, std_arr, std)``."""
     f_op, B0 = operating_point(logs)
     comp = None
+    names = list(names)
     if config.compensation:
         comp = compensation_or_null(par, theta, base, knowns, f_op, B0, dt_max_s=min(config.dt_max_s, spec.dt_s),
                                     directions=_leading_directions(cov, ident, COMPENSATION_DIRECTIONS))
@@ -508,6 +504,22 @@ def _finish(par, base, spec, config, logs, knowns, st, data, fw, n_out, verdict_
     if "C22" in names:  # L₅₅ is held: c22 is never excited (its other terms are c12's and c23's)
         std_arr[names.index("C22")] = np.nan
     std = {n: (None if not np.isfinite(s) else float(s)) for n, s in zip(names, std_arr)}
+    return names, comp, cv, std_arr, std
+
+
+def _finish(par, base, spec, config, logs, knowns, st, data, fw, n_out, verdict_=None):
+    _, s2, cov, ident, ev = _theta_information(par, spec, st.ne, fw)
+    fw = np.asarray(fw)
+    r = np.asarray(st.ne.r)
+    theta = np.asarray(st.theta)
+    names, v, G, M = _physical_and_jacobian(par, theta, base, knowns, with_mobility=True)
+    vals = dict(zip(names, (float(x) for x in v)))
+    warnings = []
+    if verdict_ is not None and not verdict_.converged:
+        warnings.append(verdict_.message)
+    f_op, B0 = operating_point(logs)
+    names, comp, cv, std_arr, std = angles_and_errors(par, theta, base, knowns, config, spec, logs, cov, ident, names,
+                                                      vals, G, warnings)
     corr = correlation(cv)
     head = [i for i, n in enumerate(names)
             if n in HEADLINE_NAMES or n == "C22" or (n.startswith("delta_") and vals.get(n) is not None)]

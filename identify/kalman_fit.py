@@ -35,10 +35,9 @@ from helixjax.model_file import model_from_mobility
 from helixjax.swimmer import BOLTZMANN_J_PER_K
 
 from . import api
-from .compensation import compensation_or_null
 from .kalman import KalmanConfig, check_uniform, kalman_nll
 from .parametrization import mobility_from_theta
-from .uncertainty import correlation, delta_method, identifiability_warnings, theta_covariance
+from .uncertainty import correlation, identifiability_warnings, theta_covariance
 
 __all__ = ["fit_kalman", "fit_kalman_batch", "log_temperatures", "diffusion_ratio", "choose_estimator", "DEFAULT_TEMPERATURE_K"]
 
@@ -183,27 +182,9 @@ def fit_kalman(logs, config: api.FitConfig = api.FitConfig(), *, start=None, fit
     names, v, G = api._physical_and_jacobian(par, theta, base, knowns)
     vals = dict(zip(names, (float(x) for x in v)))
     f_op, B0 = api.operating_point(logs)
-    comp = None
     warnings = []
-    if config.compensation:
-        comp = compensation_or_null(par, theta, base, knowns, f_op, B0, dt_max_s=min(config.dt_max_s, spec.dt_s),
-                                    directions=api._leading_directions(cov, ident, api.COMPENSATION_DIRECTIONS))
-        if comp["warning"]:
-            warnings.append(comp["warning"])
-        names += ["delta_theta_i_rad", "delta_theta_d_rad"]
-        if comp["delta"] is not None:
-            vals["delta_theta_i_rad"], vals["delta_theta_d_rad"] = comp["delta"]
-            G = np.concatenate([G, comp["G"]])
-        else:
-            vals["delta_theta_i_rad"] = vals["delta_theta_d_rad"] = None
-            G = np.concatenate([G, np.full((2, G.shape[1]), np.nan)])
-    cv = delta_method(np.nan_to_num(G), cov, ident)
-    std_arr = np.sqrt(np.clip(np.diag(cv), 0, None))
-    std_arr[~np.isfinite(np.diag(cv))] = np.nan
-    std_arr[~np.all(np.isfinite(G), axis=1)] = np.nan
-    if "C22" in names:
-        std_arr[names.index("C22")] = np.nan
-    std = {n: (None if not np.isfinite(s) else float(s)) for n, s in zip(names, std_arr)}
+    names, comp, cv, std_arr, std = api.angles_and_errors(par, theta, base, knowns, config, spec, logs, cov, ident,
+                                                          names, vals, G, warnings)
     corr = correlation(cv)
     head = [i for i, n in enumerate(names) if n in ("C11", "C13", "C33", "D11", "A11", "A22_A33", "lever_arm_m")]
     warnings += identifiability_warnings([names[i] for i in head], [vals[names[i]] for i in head], std_arr[head],
