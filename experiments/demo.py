@@ -171,7 +171,7 @@ def _report(out, truth, fit, tuned, gains_path, rows, rows_default, t_identify, 
     tv.update(A22_A33=0.5 * (A[1, 1] + A[2, 2]), lever_arm_m=float(lever_arm_x_m(np.asarray(mobility_at(truth)))),
               tracked_point_offset_m=0.0)  # the simulated log reports O_G
     lines = ["# helixjax demo report", "",
-             f"Pipeline on the bundled `{preset}` preset: excite → identify ({estimator} estimator) → tune → follow "
+             f"Pipeline on the bundled `{preset}` preset: excite → identify (estimator: {estimator}) → tune → follow "
              "(see `helixjax demo --help`). All units SI; distances in the tables in "
              f"{_unit(preset)[1]}.", "",
              "## Identified parameters against the truth", "",

@@ -31,9 +31,9 @@ the core rollout (temperature ``params.temperature_K``), and meta.json records
   the fastest magnetic alignment time and 40 steps per field turn;
 * tracking noise: σ_p = clip(0.04 × the propulsion length per turn 2π (D C⁻¹)_xx, 0.5 µm, 50 µm)
   (a camera resolving 1/25 of a pitch; a microscope's ~0.5 µm floor, the paper's 50 µm ceiling);
-* excitation: frequencies are fractions of the step-out frequency of the swimmer, and the
-  segment is at least 5 steering time constants 1/κ, κ = ½ c33 m B0 (the axis response
-  rate, :mod:`.initial`), so both swimmers get the same number of settled responses.
+* excitation: frequencies are fractions of the step-out frequency of the swimmer, 2.5 s
+  segments (``steer_rate_per_s`` κ = ½ c33 m B0, the axis response rate, is reported; longer
+  segments for slowly steering swimmers — 5/κ — cost steering events and lost fits).
 
 For ``shm`` these give exactly the former fixed defaults (200 Hz, 2 ms, 50 µm, 2.5 s segments).
 """
@@ -80,7 +80,10 @@ def excitation_defaults(params: SwimmerParams, B0_T, *, f_max_Hz=None) -> dict:
     pitch = abs(2.0 * math.pi * float(np.linalg.solve(C.T, D[0])[0]))  # 2π (D C⁻¹)_xx
     noise = float(np.clip(0.04 * pitch, 0.5e-6, 50e-6))
     kappa = 0.5 * float(C[2, 2]) * m * B0_T
-    segment = max(2.5, 5.0 / kappa)
+    # 2.5 s segments whatever κ: the transients are informative, and lengthening the segments
+    # to 5/κ for slowly steering swimmers cut a 60 s program to 6 steering events and lost
+    # their fits (tests/test_identify_any.py's near-diagonal swimmer, 11 s segments)
+    segment = 2.5
     return dict(field_rate_Hz=field_rate, dt_max_s=dt, noise_pos_m=noise, segment_s=segment, f_max_Hz=fmax,
                 step_out_Hz=fso, steer_rate_per_s=kappa, propulsion_per_turn_m=pitch)
 
@@ -92,7 +95,7 @@ def design_excitation(params: SwimmerParams, *, B0_T, duration_s=60.0, fractions
     ``params`` the design model (one swimmer, at its actual viscosity), ``B0_T`` the
     field amplitude.  With ``coils`` (a :class:`helixjax.control.coils.HelmholtzCoils`, or
     ``"default"``) the program is checked against the coil current/voltage limits.  ``segment_s``
-    defaults to :func:`excitation_defaults` (2.5 s, or 5 steering time constants if longer).
+    defaults to :func:`excitation_defaults` (2.5 s).
     """
     if not duration_s > 0 or not B0_T > 0:
         raise ValueError("design_excitation: duration_s and B0_T must be > 0")
