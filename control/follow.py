@@ -326,7 +326,7 @@ def run_follow(path_name="line", preset="shm", plant="magnetic", open_loop=False
             from .sensing import SensorConfig
 
             # camera noise at the swimmer's scale (50 µm at the paper's: microscope resolution for abf)
-            sensor = SensorConfig(model=sensing, camera_rate_Hz=fr, position_noise_m=SensorConfig().position_noise_m * sc.length)
+            sensor = SensorConfig(model=sensing, camera_rate_Hz=fr).scaled(sc.length)
             fcfg = FollowConfig(synthesis=synthesis, sensor=sensor)
             traj = _closed_loop_jit(params_b, state0, fp, steer, cfg, fcfg, key)
         traj.position_m.block_until_ready()
@@ -362,8 +362,9 @@ def run_follow(path_name="line", preset="shm", plant="magnetic", open_loop=False
     if info.brownian:
         from helixjax.scale import brownian_floor_m
 
-        A = np.asarray(true_params.mobility_ref)[:3, :3] * float(true_params.reference_viscosity_Pa_s / info.viscosity_Pa_s)
-        floor = brownian_floor_m(A, info.temperature_K, 1.0 / fr)
+        from helixjax.swimmer import mobility_at
+
+        floor = brownian_floor_m(np.asarray(mobility_at(true_params))[:3, :3], info.temperature_K, 1.0 / fr)
         summary.update(brownian_floor_m=floor, rms_distance_over_brownian_floor=summary["rms_distance_m"] / floor)
     reached, conv = convergence_counts(qtrue[1:], L, tol_m=tol, end_margin_m=em)
     summary.update(swimmers_in_steady_part=reached, converged_fraction=conv / batch,

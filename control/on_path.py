@@ -22,7 +22,8 @@ import jax.numpy as jnp
 from helixjax.steering_path import SteeringPath, steering_path
 from helixjax.vision.render import geometry_from_info
 
-__all__ = ["OnPath", "ON_PATH_NAMES", "body_extent_m", "chosen_offset_m", "on_path_setup", "describe_point"]
+__all__ = ["OnPath", "ON_PATH_NAMES", "body_extent_m", "chosen_offset_m", "on_path_setup", "describe_point",
+           "scaled_steering_path"]
 
 ON_PATH_NAMES = ("tracked", "centre-of-mobility")
 
@@ -63,14 +64,19 @@ def chosen_offset_m(spec, info, steering_offset_m, tracked_offset_m=0.0):
     return o
 
 
+def scaled_steering_path(path, lever_m, delta_theta_d_rad, delta_theta_i_rad, length_scale=1.0) -> SteeringPath:
+    """:func:`helixjax.steering_path.steering_path` with its tractrix step and waypoint spacing
+    (0.1 mm and 1 mm for the paper's swimmer) × σ_L (``length_scale``, helixjax.scale)."""
+    return steering_path(path, float(lever_m), float(delta_theta_d_rad), float(delta_theta_i_rad),
+                         step_m=1e-4 * length_scale, waypoint_spacing_m=1e-3 * length_scale)
+
+
 def on_path_setup(path, fp, spec, info, tracked_offset_m=0.0, length_scale=1.0):
     """``(fp, OnPath)``: FollowParams with the lever Δ set, and the steering path for ``path``
     (built with the law's compensation angles, which the loop corrects online)."""
     ell = float(fp.reference_offset_m)
     o = chosen_offset_m(spec, info, ell, tracked_offset_m)
-    # the tractrix step and waypoint spacing (0.1 mm, 1 mm for the paper's swimmer) × σ_L
-    sp = steering_path(path, o - ell, float(fp.law.delta_theta_d_rad), float(fp.law.delta_theta_i_rad),
-                       step_m=1e-4 * length_scale, waypoint_spacing_m=1e-3 * length_scale)
+    sp = scaled_steering_path(path, o - ell, fp.law.delta_theta_d_rad, fp.law.delta_theta_i_rad, length_scale)
     return fp._replace(lever_m=jnp.asarray(sp.lever_m)), OnPath(str(spec), o, ell, sp)
 
 

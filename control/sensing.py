@@ -56,6 +56,10 @@ class SensorConfig(NamedTuple):
     drop_probability: float = 0.0  # probability that a frame is lost (hold + valid=False)
     model: str = "gaussian"  # "gaussian" (this module's noise) or "camera" (helixjax.vision.camera_model)
 
+    def scaled(self, length_scale: float) -> "SensorConfig":
+        """The same camera for a swimmer σ_L times the paper's: position noise × σ_L (helixjax.scale)."""
+        return self._replace(position_noise_m=self.position_noise_m * float(length_scale))
+
     @property
     def frame_period_s(self) -> float:
         return 1.0 / self.camera_rate_Hz

@@ -190,7 +190,7 @@ class Scenarios(NamedTuple):
 
 
 from .closed_loop import chosen_point_offset_m
-from .on_path import on_path_setup
+from .on_path import on_path_setup, scaled_steering_path
 from .tune_params import (ClimbBound, zeta_logit, check_initial_gains, tune_lam, zeta_of_gains,  # noqa: F401
                           apply_log_gains, apply_theta, climb_bound, climb_limit_log_wn2, gains_summary,
                           log_gain_names, log_gains_from_params, log_gains_from_theta, peak_slope_factor,
@@ -462,14 +462,10 @@ class Tuner:
 
         n_frames, substeps = check_settings(s, info)
         dt, _ = _dt(s, info)
-        from helixjax.steering_path import steering_path
-
         self.s, self.path, self.fp0 = s, path, fp0
         # the loop follows the steering path; the objective is the chosen point on ``path``
-        k = _length_scale(s)
-        self.steer_path = steering_path(path, float(fp0.lever_m), float(fp0.law.delta_theta_d_rad),
-                                        float(fp0.law.delta_theta_i_rad), step_m=1e-4 * k,
-                                        waypoint_spacing_m=1e-3 * k).path
+        self.steer_path = scaled_steering_path(path, fp0.lever_m, fp0.law.delta_theta_d_rad,
+                                               fp0.law.delta_theta_i_rad, _length_scale(s)).path
         self.n_frames, self.substeps = n_frames, substeps
         self.n_eval = _eval_frames(s)
         # reverse mode: the substeps of each frame are rematerialised, the controller's
@@ -479,8 +475,7 @@ class Tuner:
         self.rcfg_eval = RolloutConfig(dt_s=dt, substeps=substeps, n_frames=self.n_eval, brownian=bool(info.brownian))
         from .sensing import SensorConfig
 
-        # the camera noise at the swimmer's scale, as follow's (50 µm × σ_L)
-        sensor = SensorConfig(position_noise_m=SensorConfig().position_noise_m * _length_scale(s))
+        sensor = SensorConfig().scaled(_length_scale(s))  # the camera noise at the swimmer's scale, as follow's
         self.smooth_cfg = FollowConfig(synthesis=s.synthesis, smooth=True, sensor=sensor)
         self.true_cfg = FollowConfig(synthesis=s.synthesis, smooth=False, sensor=sensor)
         self.climb = climb_bound(path, fp0, s)
@@ -585,12 +580,9 @@ def get_tuner(s: TuneSettings, gains=None, prepared=None) -> Tuner:
     key = (s._replace(seed=0, steps=1, lr=1.0, heldout_chunks=1, random_search_factor=1.0, log_box=1.0), gains)
     if key not in _TUNERS:
         path, fp0, _, info = setup(s, gains) if prepared is None else (prepared[0], prepared[1], None, prepared[2])
-        _TUNERS[key] = Tuner(path, fp0, scaled_settings(s, info), info)
-    tuner = _TUNERS[key]
-    # the fields that differ do not enter the compiled functions; the swimmer-scaled ones
-    # (scaled_settings) stay the tuner's where ``s`` leaves them at the defaults
-    kept = ("length_unit_m",) + _SCALED_LENGTHS + _SCALED_TIMES
-    tuner.s = s._replace(**{k: getattr(tuner.s, k) for k in kept if getattr(s, k) == getattr(DEFAULTS, k)})
+        _TUNERS[key] = (Tuner(path, fp0, scaled_settings(s, info), info), info)
+    tuner, info = _TUNERS[key]
+    tuner.s = scaled_settings(s, info)  # the fields that differ do not enter the compiled functions
     return tuner
 
 

@@ -142,11 +142,11 @@ def _tune(model_path, gains_path, seed, progress, steps, preset="shm"):
 
 
 def _unit(preset):
-    """(factor, name) of the report's distances: mm for the paper's swimmer, µm at the micro scale."""
+    """(factor, name) of the report's distances: those of the swimmer's body (mm for shm, µm for abf)."""
     from helixjax import presets
-    from helixjax.scale import swimmer_scale
+    from helixjax.scale import body_length_m, display_unit
 
-    return (1e3, "mm") if swimmer_scale(presets.preset(preset)[1]).length > 0.05 else (1e6, "µm")
+    return display_unit(body_length_m(presets.preset(preset)[1]))
 
 
 def _fmt(v, s=None):

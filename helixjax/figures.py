@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from .scale import display_unit
+
 __all__ = ["plot_trajectories"]
 
 
@@ -32,7 +34,7 @@ def plot_trajectories(path_png, trajectories_m, reference_m=None, title="", labe
     pts = [ln for ln in lines] + ([np.asarray(reference_m)] if reference_m is not None else [])
     span = max((float(np.max(np.nanmax(p, axis=0) - np.nanmin(p, axis=0))) for p in pts if np.isfinite(p).any()),
                default=1.0)
-    k, unit = (1e6, "µm") if span < 1e-3 else (1e3, "mm")
+    k, unit = display_unit(span)
     fig = plt.figure(figsize=(13, 4.5))
     ax3 = fig.add_subplot(1, 3, 1, projection="3d")
     axt = fig.add_subplot(1, 3, 2)

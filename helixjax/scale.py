@@ -26,7 +26,7 @@ from typing import NamedTuple
 from .vision.render import geometry_from_info
 
 __all__ = ["SwimmerScale", "PAPER_BODY_LENGTH_M", "PAPER_SPEED_M_S", "body_length_m", "swimmer_scale",
-           "brownian_floor_m"]
+           "brownian_floor_m", "display_unit"]
 
 # the paper's swimmer (shm preset, helixjax.presets): body extent and propulsion speed at 2.3 Hz
 PAPER_BODY_LENGTH_M = 0.0200
@@ -75,6 +75,12 @@ def swimmer_scale(info, snap_rtol: float = 1e-3) -> SwimmerScale:
     sT = (L / v) / (PAPER_BODY_LENGTH_M / PAPER_SPEED_M_S)
     sc = SwimmerScale(sL, sT)
     return SwimmerScale() if sc.is_paper(snap_rtol) else sc
+
+
+def display_unit(length_m: float):
+    """``(factor, name)`` to show lengths of the size of ``length_m``: mm from 1 mm up, µm below
+    (figures and reports of the micro swimmer read in µm)."""
+    return (1e3, "mm") if length_m >= 1e-3 else (1e6, "µm")
 
 
 def brownian_floor_m(translational_mobility_m_per_N_s, temperature_K, period_s):

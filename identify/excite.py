@@ -60,6 +60,10 @@ __all__ = ["design_excitation", "simulate_log", "write_program", "read_program",
            "PROGRAM_COLUMNS"]
 
 PROGRAM_COLUMNS = ("t_s", "freq_Hz", "amplitude_T", "axis_x", "axis_y", "axis_z")
+# 2.5 s segments whatever the steering rate κ: the transients are informative, and lengthening
+# the segments to 5/κ for slowly steering swimmers cut a 60 s program to 6 steering events and
+# lost their fits (tests/test_identify_any.py's near-diagonal swimmer, 11 s segments)
+SEGMENT_S = 2.5
 
 
 def excitation_defaults(params: SwimmerParams, B0_T, *, f_max_Hz=None) -> dict:
@@ -80,27 +84,20 @@ def excitation_defaults(params: SwimmerParams, B0_T, *, f_max_Hz=None) -> dict:
     pitch = abs(2.0 * math.pi * float(np.linalg.solve(C.T, D[0])[0]))  # 2π (D C⁻¹)_xx
     noise = float(np.clip(0.04 * pitch, 0.5e-6, 50e-6))
     kappa = 0.5 * float(C[2, 2]) * m * B0_T
-    # 2.5 s segments whatever κ: the transients are informative, and lengthening the segments
-    # to 5/κ for slowly steering swimmers cut a 60 s program to 6 steering events and lost
-    # their fits (tests/test_identify_any.py's near-diagonal swimmer, 11 s segments)
-    segment = 2.5
-    return dict(field_rate_Hz=field_rate, dt_max_s=dt, noise_pos_m=noise, segment_s=segment, f_max_Hz=fmax,
+    return dict(field_rate_Hz=field_rate, dt_max_s=dt, noise_pos_m=noise, segment_s=SEGMENT_S, f_max_Hz=fmax,
                 step_out_Hz=fso, steer_rate_per_s=kappa, propulsion_per_turn_m=pitch)
 
 
 def design_excitation(params: SwimmerParams, *, B0_T, duration_s=60.0, fractions=(0.3, 0.45, 0.6, 0.72, 0.85),
-                      segment_s=None, ramp_s=0.3, seed=0, coils=None) -> FieldTable:
+                      segment_s=SEGMENT_S, ramp_s=0.3, seed=0, coils=None) -> FieldTable:
     """Field program exciting C, D and A (see the module docstring); ValueError past coil limits.
 
     ``params`` the design model (one swimmer, at its actual viscosity), ``B0_T`` the
     field amplitude.  With ``coils`` (a :class:`helixjax.control.coils.HelmholtzCoils`, or
-    ``"default"``) the program is checked against the coil current/voltage limits.  ``segment_s``
-    defaults to :func:`excitation_defaults` (2.5 s).
+    ``"default"``) the program is checked against the coil current/voltage limits.
     """
     if not duration_s > 0 or not B0_T > 0:
         raise ValueError("design_excitation: duration_s and B0_T must be > 0")
-    if segment_s is None:
-        segment_s = excitation_defaults(params, B0_T)["segment_s"]
     if not segment_s > 0:
         raise ValueError(f"design_excitation: segment_s must be > 0; got {segment_s!r}")
     if max(fractions) >= 1.0 or min(fractions) <= 0:
