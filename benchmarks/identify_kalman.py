@@ -4,15 +4,16 @@ Logs of the micro preset ``abf`` (30 µm ABF in water) from ``excite``'s scale-a
 (``design_excitation`` + ``simulate_log(brownian=True)``: field sampled ≥ 40 per turn, 0.5 µm /
 1° tracking noise, 5 % lost frames), three parts:
 
-1. **cost** — on one log: the filter NLL and its gradient (reverse mode) against the multiple-
-   shooting loss and its normal equations (the LM iteration's Jacobian), compiled, median of 3
-   calls, ratios in one process;
+1. **cost** — on one log: the filter (NLL + gains) and the frozen-gain prediction-error normal
+   equations (one Kalman-fit iteration) against the multiple-shooting loss and its normal
+   equations (one LM iteration), compiled, median of 3 calls, ratios in one process
+   (``--reverse-gradient``: also the full NLL's reverse-mode gradient);
 2. **default start** — ``fit_logs`` (shooting, data-driven start, no ``--init``) then
    ``fit_kalman`` from it: C11, C13, C33 relative error and z = error / standard error;
 3. **coverage** — for each diffusion level (the plant's temperature × ``--t-factors``, a proxy
    for a smaller swimmer: the diffusion ∝ k_B T M) and window length: ``--seeds`` logs fitted
    from the truth by both estimators in one vmapped batch each (``fit_windows_batch``,
-   ``fit_kalman_batch``); counts of |z| ≤ 1.96 for C11, C13, C33 (delta method on Σ_θ).
+   ``fit_kalman_batch`` from the shooting estimates); counts of |z| ≤ 1.96 for C11, C13, C33 (delta method on Σ_θ).
 
     python benchmarks/identify_kalman.py [--duration-s 10] [--seeds 20] [--t-factors 1,30]
         [--windows 1,3] [--skip-default]
@@ -56,6 +57,7 @@ def main():
     ap.add_argument("--preset", default="abf")
     ap.add_argument("--skip-default", action="store_true")
     ap.add_argument("--skip-cost", action="store_true")
+    ap.add_argument("--reverse-gradient", action="store_true", help="also time the full NLL's reverse-mode gradient")
     args = ap.parse_args()
     import jax
 
@@ -66,10 +68,10 @@ def main():
     from helixjax.identify import FitConfig, design_excitation, fit_logs, fit_windows_batch, simulate_log
     from helixjax.identify import api, fit as F
     from helixjax.identify.excite import excitation_defaults
-    from helixjax.identify.kalman import kalman_nll
+    from helixjax.identify.kalman import kalman_filter_terms, kalman_nll, pem_normal_equations
     from helixjax.identify.kalman_fit import fit_kalman, fit_kalman_batch
     from helixjax.identify.parametrization import mobility_values
-    from helixjax.identify.uncertainty import theta_covariance
+    from helixjax.identify.uncertainty import delta_method, theta_covariance
     from helixjax.model_file import model_from_mobility
     from helixjax.presets import preset
 
@@ -99,17 +101,22 @@ def main():
         fw = data.mask
         c_shoot = _timed(lambda t: F.cost_jit(par, spec, 3.0, "huber", t, Z, data, base, fw), th)
         c_normal = _timed(lambda t: F.normal_jit(par, spec, t, Z, data, base, fw, 3.0, "huber").Hgg, th)
-        knll = jit_fast_compile(lambda t: kalman_nll(par, spec, t, data, base, T))
-        kgrad = jit_fast_compile(jax.grad(lambda t: kalman_nll(par, spec, t, data, base, T)))
-        c_knll = _timed(knll, th)
-        c_kgrad = _timed(kgrad, th)
+        filt = jit_fast_compile(lambda t: kalman_filter_terms(par, spec, t, data, base, T))
+        c_filt = _timed(filt, th)
+        gains = filt(th)[1]
+        pem = jit_fast_compile(lambda t, g: pem_normal_equations(par, spec, t, data, base, g))
+        c_pem = _timed(pem, th, gains)
         out["cost"] = dict(n_windows=spec.n_windows, substeps=spec.substeps, n_theta=par.n,
                            shooting_loss_s=c_shoot[1], shooting_normal_equations_s=c_normal[1],
-                           kalman_nll_s=c_knll[1], kalman_grad_s=c_kgrad[1],
-                           compile_s=dict(shooting_loss=c_shoot[0], shooting_normal=c_normal[0], kalman_nll=c_knll[0],
-                                          kalman_grad=c_kgrad[0]),
-                           ratio_kalman_nll_to_shooting_loss=c_knll[1] / c_shoot[1],
-                           ratio_kalman_grad_to_shooting_normal=c_kgrad[1] / c_normal[1])
+                           kalman_filter_s=c_filt[1], kalman_pem_normal_equations_s=c_pem[1],
+                           compile_s=dict(shooting_loss=c_shoot[0], shooting_normal=c_normal[0],
+                                          kalman_filter=c_filt[0], kalman_pem_normal=c_pem[0]),
+                           ratio_kalman_filter_to_shooting_loss=c_filt[1] / c_shoot[1],
+                           ratio_kalman_iteration_to_shooting_iteration=(c_filt[1] + c_pem[1]) / c_normal[1])
+        if args.reverse_gradient:  # the full NLL's reverse-mode gradient (compile ~4 min on 2 cores)
+            kgrad = jit_fast_compile(jax.grad(lambda t: kalman_nll(par, spec, t, data, base, T)))
+            c_kgrad = _timed(kgrad, th)
+            out["cost"].update(kalman_nll_reverse_grad_s=c_kgrad[1], compile_reverse_grad_s=c_kgrad[0])
         print("cost", json.dumps(out["cost"]), flush=True)
 
     # 2. default start, shooting then Kalman
@@ -141,10 +148,11 @@ def main():
             datas = jax.tree_util.tree_map(lambda *a: jnp.stack(a), *[pr[3] for pr in probs])
             row = dict(t_factor=tf, window_s=win, n=args.seeds)
             t0 = time.perf_counter()
-            th_s, std_s, ident, Ss = fit_windows_batch(datas, par, base, spec, jnp.asarray(th0), Z0, cfg)
+            th_s, std_s, ident, Ss, poses = fit_windows_batch(datas, par, base, spec, jnp.asarray(th0), Z0, cfg,
+                                                             return_poses=True)
             t1 = time.perf_counter()
             T = jnp.full(spec.n_windows, float(p.temperature_K) * tf)
-            th_k, cov_k, _, reasons = fit_kalman_batch(datas, par, spec, base, T)
+            th_k, cov_k, _, reasons = fit_kalman_batch(datas, par, spec, base, T, theta0=th_s, poses=poses)
             t2 = time.perf_counter()
             for nm, th_b, covf in (("shooting", th_s, lambda b: theta_covariance(
                     Ss[b], std_s[b][0] ** 2 / theta_covariance(Ss[b], 1.0)[0][0, 0])[0]),
@@ -154,11 +162,10 @@ def main():
                 for b in range(args.seeds):
                     names, v, G = api._physical_and_jacobian(par, th_b[b], base, knowns)
                     C = covf(b)
-                    ok = np.all(np.isfinite(np.diag(C)))
-                    Cv = G @ np.nan_to_num(C) @ G.T
+                    Cv = delta_method(G, C, np.isfinite(np.diag(C)))
                     for n in HEAD:
                         i = names.index(n)
-                        s = math.sqrt(Cv[i, i]) if ok and Cv[i, i] > 0 else float("nan")
+                        s = math.sqrt(Cv[i, i]) if np.isfinite(Cv[i, i]) and Cv[i, i] > 0 else float("nan")
                         zs[n].append((v[i] - truth[n]) / s)
                         rels[n].append((v[i] - truth[n]) / truth[n])
                 row[nm] = {n: dict(covered=int(np.sum(np.abs(np.asarray(zs[n])) <= 1.96)),

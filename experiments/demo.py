@@ -3,9 +3,9 @@
 ``--preset abf`` runs the same pipeline on the micro swimmer (a 25 µm artificial bacterial
 flagellum in water): Brownian motion in the excitation log and in every rollout, the
 excitation's field sampling and tracking noise from the swimmer (identify.excite's
-scale-aware defaults), identification by the multiple-shooting fit (the report says how large the Brownian
-spread is against the tracking noise; the Kalman-filter likelihood, ``identify --estimator
-kalman``, is too slow to fit within a demo), and the paper's paths, starts, gains and
+scale-aware defaults), identification by the multiple-shooting fit and then, since the Brownian spread over a window
+is comparable to the tracking noise, by the Kalman filter's prediction-error fit (what
+``identify --estimator auto`` picks; the report says which and why), and the paper's paths, starts, gains and
 tolerances carried to the swimmer (helixjax.scale: a 100 µm line); the report is in µm.
 
 1. **excite** — design an identification experiment (frequency steps, steering sweeps in both
@@ -89,15 +89,16 @@ def run_demo(out="out/demo", seed=0, duration_s=60.0, progress=True, tune_steps=
     cfg = FitConfig(progress=progress)
     fit = fit_logs(logs, cfg)
     estimator = "shooting"
-    if info.brownian:  # thermal noise: say how large it is against the tracking noise (identify --estimator auto)
-        from helixjax.identify.kalman_fit import choose_estimator
+    if info.brownian:  # thermal noise: the estimator identify --estimator auto would pick
+        from helixjax.identify.kalman_fit import choose_estimator, fit_kalman
 
         choice, ratio = choose_estimator(fit, logs, cfg)
-        estimator = f"shooting; Brownian spread over a {cfg.window_s:g} s window = {ratio:.2g} × the tracking noise"
-        if choice == "kalman":
-            # the Kalman likelihood (identify --estimator kalman) is the right one here, but its
-            # fit's Hessian compiles for many minutes on CPU (docs/identify.md): not in a demo
-            estimator += " (the Kalman estimator would be the right likelihood; its fit is too slow for the demo)"
+        spread = f"Brownian spread over a {cfg.window_s:g} s window = {ratio:.2g} × the tracking noise"
+        if choice == "kalman":  # the filter's likelihood carries the diffusion (and honest error bars)
+            fit = fit_kalman(logs, cfg, start=fit)
+            estimator = f"kalman (prediction-error fit of the EKF, from the shooting estimate); {spread}"
+        else:
+            estimator = f"shooting; {spread}"
         print(f"[demo] {estimator}", flush=True)
     model_path = os.path.join(out, "model.json")
     write_model(model_path, fit.model)

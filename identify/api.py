@@ -14,6 +14,7 @@ import time
 from typing import NamedTuple
 
 import numpy as np
+import jax
 import jax.numpy as jnp
 
 from helixjax.logs import Log, read_log
@@ -88,6 +89,16 @@ def _diagnostics(spec, data, r, fw):
     pred = obs + np.asarray(r) * sig[:, None, None]
     return dict(t_s=t, obs=obs, pred=pred, mask=np.asarray(data.mask) > 0, used=np.asarray(fw) > 0,
                 log=np.broadcast_to(np.asarray(spec.log_index)[None, :], t.shape), sigma=sig)
+
+
+def fitted_initial_pose(spec, data, Z):
+    """Each window's fitted start (numpy): tracked point (3, N) (m), axis θd, θi (2, N) and roll
+    (N,) (rad) — the reference of :mod:`.windows` moved by the nuisances Z (6, N) — with the
+    windows' start times; the Kalman fit starts its filters there (:mod:`.kalman_fit`)."""
+    sig = np.asarray(data.sigma)
+    return dict(t_start_s=tuple(spec.t_start_s), log_index=tuple(spec.log_index),
+                point_m=np.asarray(data.p_ref) + sig[0] * Z[0:3], angles_rad=np.asarray(data.ang_ref) + sig[1] * Z[3:5],
+                roll_rad=np.asarray(data.roll_ref) + Z[5])
 
 
 def _as_logs(logs):
@@ -269,6 +280,8 @@ def starts_for(logs, config: FitConfig, ell0_m=0.0):
         raise ValueError(f"{names}: {e}") from None
     for im in ims:
         k = im.estimates["k_m_per_rad"]
+        if any(np.allclose(im.mobility, s.mobility, rtol=1e-9, atol=0.0) for s in out):
+            continue  # a duplicate (e.g. the c11/c⊥ variants clipped to the same model): one fit is enough
         out.append(Start(im.mobility, im.reference_viscosity_Pa_s, im.label, max(2 * math.pi * k, 1e-9)))
     return out[: max(1, int(config.n_starts))]
 
@@ -551,16 +564,19 @@ def _finish(par, base, spec, config, logs, knowns, st, data, fw, n_out, verdict_
         fit=dict(quality, values={n: vals[n] for n in names}, warnings=list(warnings), excited=excited,
                  correlation_names=names, correlation=[[None if not np.isfinite(c) else float(c) for c in row] for row in corr],
                  logs=[str(lg.path) if lg.path is not None else None for lg in logs]), validate=False)
-    return FitResult(vals, std, names, corr, warnings, model, theta, cov, quality, excited,
-                     _diagnostics(spec, data, r, fw))
+    diag = _diagnostics(spec, data, r, fw)
+    diag["initial_pose"] = fitted_initial_pose(spec, data, np.asarray(st.Z))
+    return FitResult(vals, std, names, corr, warnings, model, theta, cov, quality, excited, diag)
 
 
-def fit_windows_batch(datas, par, base, spec, th0, Z0, config: FitConfig = FitConfig()):
+def fit_windows_batch(datas, par, base, spec, th0, Z0, config: FitConfig = FitConfig(), *, return_poses=False):
     """Fit a batch of logs of identical window layout in one vmapped, compiled run.
 
     ``datas`` — a WindowData whose leaves carry a leading batch axis (B, ...).  Returns
-    (θ (B, n_θ), standard errors of θ (B, n_θ), identified mask (n_θ,), S (B, n_θ, n_θ)).
-    The iterations stop when every log has converged; no compensation angles.
+    (θ (B, n_θ), standard errors of θ (B, n_θ), identified mask (n_θ,), S (B, n_θ, n_θ)), and with
+    ``return_poses`` the fitted window starts (:func:`fitted_initial_pose`'s arrays with a leading
+    B axis: point_m, angles_rad, roll_rad).  The iterations stop when every log has converged; no
+    compensation angles.
     """
     k, kind = float(config.robust_k), config.loss
     B = datas.mask.shape[0]
@@ -573,4 +589,9 @@ def fit_windows_batch(datas, par, base, spec, th0, Z0, config: FitConfig = FitCo
         S, _, cov, ident, _ = _theta_information(par, spec, F.NormalEq(*(a[b] for a in st.ne)), fw[b])
         out_std.append(np.sqrt(np.diag(cov)))
         Ss.append(S)
-    return np.asarray(st.theta), np.asarray(out_std), ident, np.asarray(Ss)
+    out = (np.asarray(st.theta), np.asarray(out_std), ident, np.asarray(Ss))
+    if return_poses:
+        poses = [fitted_initial_pose(spec, jax.tree_util.tree_map(lambda a: a[b], datas), np.asarray(st.Z[b]))
+                 for b in range(B)]
+        out += ({k_: np.stack([pz[k_] for pz in poses]) for k_ in ("point_m", "angles_rad", "roll_rad")},)
+    return out

@@ -63,11 +63,12 @@ def register(subparsers) -> None:
     p.add_argument("--sigma-pos-m", type=float, default=None, help="tracking noise σ_p (m), default meta or 50e-6")
     p.add_argument("--sigma-angle-rad", type=float, default=None, help="tracking noise σ_θ (rad), default meta or 1°")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
-    p.add_argument("--estimator", choices=("shooting", "kalman", "auto"), default="shooting",
-                   help="shooting: multiple-shooting least squares (default); kalman: maximum likelihood of an "
-                   "extended Kalman filter carrying the thermal (fluctuation–dissipation) process noise, temperature "
-                   "from meta temperature_K (add --fit-temperature to fit it); auto: kalman when the Brownian spread "
-                   "over a window reaches 0.3 × the tracking noise (docs/identify.md)")
+    p.add_argument("--estimator", choices=("shooting", "kalman", "auto"), default="auto",
+                   help="shooting: multiple-shooting least squares; kalman: the prediction-error fit of an extended "
+                   "Kalman filter carrying the thermal (fluctuation–dissipation) process noise, temperature from meta "
+                   "temperature_K (add --fit-temperature to fit it), started from the shooting estimate; auto "
+                   "(default): kalman when the Brownian spread over a window reaches 0.3 × the tracking noise (micro "
+                   "swimmers), else shooting (docs/identify.md)")
     p.add_argument("--fit-temperature", action="store_true", help="with the kalman estimator: fit the temperature too")
     p.set_defaults(func=run_identify)
 
@@ -155,10 +156,20 @@ def run_identify(args) -> int:
 
             use, ratio = choose_estimator(res, logs, cfg) if args.estimator == "auto" else ("kalman", None)
             if args.estimator == "auto":
+                why = ""
+                s2 = res.quality.get("residual_variance")
+                if use == "kalman" and s2 is not None and not 0.25 <= float(s2) <= 4.0:
+                    use, why = "shooting", (f" — but the shooting residuals are {float(s2) ** 0.5:.2g}× the stated tracking "
+                                            "noise, which the filter's likelihood would take as given: kept the shooting fit")
                 print(f"estimator auto: Brownian spread over a {cfg.window_s:g} s window = {ratio:.2g} × the tracking "
-                      f"noise → {use}", file=sys.stderr)
+                      f"noise → {use}{why}", file=sys.stderr)
             if use == "kalman":
-                res = fit_kalman(logs, cfg, start=res, fit_temperature=args.fit_temperature)
+                try:
+                    res = fit_kalman(logs, cfg, start=res, fit_temperature=args.fit_temperature)
+                except ValueError as e:
+                    if args.estimator != "auto" or "uniform camera rate" not in str(e):
+                        raise
+                    print(f"estimator auto: {e} — kept the shooting fit", file=sys.stderr)
     write_model(out, res.model)
     try:
         plot_fit(fig_path, res)

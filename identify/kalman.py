@@ -60,8 +60,9 @@ from .loss import initial_state
 from .parametrization import known_factors, mobility_from_theta, tracked_offset_m
 from .windows import WindowData, WindowSpec
 
-__all__ = ["KalmanConfig", "ekf_update", "ekf_predict_linear", "window_nll", "kalman_nll", "kalman_nll_terms",
-           "fisher_terms", "check_uniform", "INTEGRATOR", "LOG_2PI"]
+__all__ = ["KalmanConfig", "Gains", "ekf_update", "ekf_predict_linear", "window_filter", "window_nll",
+           "window_innovations", "kalman_filter_terms", "kalman_nll", "kalman_nll_terms", "kalman_innovations",
+           "pem_normal_equations", "pem_cost", "PEM_FD_STEP", "check_uniform", "INTEGRATOR", "LOG_2PI"]
 
 INTEGRATOR = "qrk4"  # the identifier's integrator (identify/loss.py)
 LOG_2PI = float(np.log(2.0 * np.pi))
@@ -81,19 +82,17 @@ class KalmanConfig(NamedTuple):
 # ------------------------------------------------------------------------------------------------
 
 
-def ekf_update(x, P, y, mask, h_fn, retract, innov):
-    """One masked EKF measurement update; returns (x⁺, P⁺, nll_k).
-
-    ``h_fn(x) -> ŷ`` (m,), ``innov(y, ŷ) -> e`` (angle wrapping), ``retract(x, δ)`` the state
-    perturbation; measurement noise is the identity (residuals pre-scaled by σ).
-    nll_k = ½ eᵀS⁻¹e + ½ log det S + (m/2) log 2π where ``mask`` is 1, else 0 (and no update).
-    """
+def _ekf_update_full(x, P, y, mask, h_fn, retract, innov):
+    """:func:`ekf_update` that also returns the gain K (n, m) and the innovation Cholesky L (m, m)
+    (K = 0 and L = I where ``mask`` is 0)."""
     n = P.shape[0]
     zero = jnp.zeros(n, dtype=P.dtype)
-    hd = lambda d: h_fn(retract(x, d))  # noqa: E731
-    yhat = hd(zero)
-    H = jax.jacfwd(hd)(zero)
-    e = innov(y, yhat)
+    # H = −∂e/∂δ: the Jacobian of the innovation itself, so that it carries the innovation's
+    # scaling (residuals in noise units) and wrapping — the Jacobian of the raw measurement h
+    # would be in m (rad) per noise unit, σ times too small, and the update would ignore P
+    ed = lambda d: innov(y, h_fn(retract(x, d)))  # noqa: E731
+    e = ed(zero)
+    H = -jax.jacfwd(ed)(zero)
     m = e.shape[0]
     S = H @ P @ H.T + jnp.eye(m, dtype=P.dtype)
     L = jnp.linalg.cholesky(S)
@@ -105,7 +104,19 @@ def ekf_update(x, P, y, mask, h_fn, retract, innov):
     x_new = retract(x, K @ e)
     sel = mask > 0
     x_out = jax.tree_util.tree_map(lambda a, b: jnp.where(sel, a, b), x_new, x)
-    return x_out, jnp.where(sel, 0.5 * (P_new + P_new.T), P), jnp.where(sel, nll, 0.0)
+    return (x_out, jnp.where(sel, 0.5 * (P_new + P_new.T), P), jnp.where(sel, nll, 0.0), jnp.where(sel, K, 0.0),
+            jnp.where(sel, L, jnp.eye(m, dtype=P.dtype)))
+
+
+def ekf_update(x, P, y, mask, h_fn, retract, innov):
+    """One masked EKF measurement update; returns (x⁺, P⁺, nll_k).
+
+    ``h_fn(x) -> ŷ`` (m,), ``innov(y, ŷ) -> e`` (angle wrapping, scaling by σ), ``retract(x, δ)``
+    the state perturbation; measurement noise is the identity in the units of e; the measurement
+    Jacobian is that of the innovation, H = −∂e/∂δ.
+    nll_k = ½ eᵀS⁻¹e + ½ log det S + (m/2) log 2π where ``mask`` is 1, else 0 (and no update).
+    """
+    return _ekf_update_full(x, P, y, mask, h_fn, retract, innov)[:3]
 
 
 def ekf_predict_linear(x, P, F, Q):
@@ -150,14 +161,9 @@ def _innovation(y, yhat, sig):
     return jnp.concatenate([(y[:3] - yhat[:3]) / sig[0], jnp.stack([dd, y[4] - yhat[4]]) / sig[1]])
 
 
-def window_nll(M_mu, moment_A_m2, weight_N, ell_m, temperature_K, field, obs, mask, x0, sig, *, dt, substeps,
-               cfg: KalmanConfig = KalmanConfig()):
-    """Filter NLL of one window (scalar) — see the module docstring.
-
-    ``M_mu`` (6, 6) the mobility at the window's viscosity; ``field`` (3, 2S+1) the field at the
-    stage times k dt/2 (T); ``obs`` (5, J) observed tracked point (m) and θd, θi (rad), one per
-    output frame; ``mask`` (J,); ``x0`` = (p (3,), q (4,)) the reference start; ``sig`` (2,)
-    σ_p (m), σ_θ (rad).  Returns (nll, per-frame nll (J,))."""
+def _window_model(M_mu, moment_A_m2, weight_N, ell_m, temperature_K, field, sig, dt, cfg):
+    """The pieces every filter of one window shares: (step (x, g) -> x, retract, measurement,
+    innovation, Q_b (6, 6) body kick covariance (SI), G scaling (6,), P0 (6, 6) noise units)."""
     dtype = field.dtype
     zeros3 = jnp.zeros(3, dtype)
     params = SwimmerParams(M_mu, jnp.ones((), dtype), jnp.ones((), dtype),
@@ -166,17 +172,38 @@ def window_nll(M_mu, moment_A_m2, weight_N, ell_m, temperature_K, field, obs, ma
     # a run-time 1.0 (not foldable): the plant kernel divides the stage rates by it so that XLA
     # materialises them once instead of recomputing them in every consumer (helixjax.rollout)
     one = 1.0 + 0.0 * field[0, 0]
-    pk = plant_kernel(params, M_mu, one)
-    rates_b = plant_rates_of_field(pk)
-    Qb = 2.0 * BOLTZMANN_J_PER_K * temperature_K * dt * M_mu  # body-frame kick covariance (SI)
-    inv_s = jnp.concatenate([jnp.full(3, 1.0 / sig[0]), jnp.full(3, 1.0 / sig[1])])
-    retract = lambda x, d: _retract(x, d, sig)  # noqa: E731
+    rates_b = plant_rates_of_field(plant_kernel(params, M_mu, one))
 
     def step(x, g):
         fields = tuple(kc.unstack(jax.lax.dynamic_index_in_dim(field, 2 * g + j, axis=1, keepdims=False))
                        for j in range(3))
         p, q = step_with_fields(INTEGRATOR, rates_b, kc.unstack(x[0]), kc.unstack(x[1]), dt, fields)
         return jnp.stack(p), jnp.stack(q)
+
+    Qb = 2.0 * BOLTZMANN_J_PER_K * temperature_K * dt * M_mu
+    inv_s = jnp.concatenate([jnp.full(3, 1.0 / sig[0]), jnp.full(3, 1.0 / sig[1])])
+    retract = lambda x, d: _retract(x, d, sig)  # noqa: E731
+    h_fn = lambda x: _measure(x, ell_m)  # noqa: E731
+    innov = lambda y, yh: _innovation(y, yh, sig)  # noqa: E731
+    # δ = (δp, roll about x_B, tilts about y_B, z_B) in noise units; the roll prior is given in rad
+    P0 = jnp.diag(jnp.concatenate([jnp.full(3, cfg.prior_pos_sigmas**2, dtype),
+                                   jnp.atleast_1d((cfg.prior_roll_rad / sig[1]) ** 2).astype(dtype),
+                                   jnp.full(2, cfg.prior_angle_sigmas**2, dtype)]))
+    return step, retract, h_fn, innov, Qb, inv_s, P0
+
+
+def window_filter(M_mu, moment_A_m2, weight_N, ell_m, temperature_K, field, obs, mask, x0, sig, *, dt, substeps,
+                  cfg: KalmanConfig = KalmanConfig()):
+    """The EKF over one window (module docstring): per-frame NLL (J,), gains K (J, 6, 5) and
+    innovation Cholesky factors L (J, 5, 5) (noise units; K = 0, L = I at lost frames).
+
+    ``M_mu`` (6, 6) the mobility at the window's viscosity; ``field`` (3, 2S+1) the field at the
+    stage times k dt/2 (T); ``obs`` (5, J) observed tracked point (m) and θd, θi (rad), one per
+    output frame; ``mask`` (J,); ``x0`` = (p (3,), q (4,)) the reference start; ``sig`` (2,)
+    σ_p (m), σ_θ (rad)."""
+    step, retract, h_fn, innov, Qb, inv_s, P0 = _window_model(M_mu, moment_A_m2, weight_N, ell_m, temperature_K,
+                                                              field, sig, dt, cfg)
+    dtype = field.dtype
 
     def substep(carry, g):
         x, P = carry
@@ -193,22 +220,46 @@ def window_nll(M_mu, moment_A_m2, weight_N, ell_m, temperature_K, field, obs, ma
 
     if cfg.checkpoint:
         propagate = jax.checkpoint(propagate)
-    h_fn = lambda x: _measure(x, ell_m)  # noqa: E731
-    innov = lambda y, yh: _innovation(y, yh, sig)  # noqa: E731
-    # δ = (δp, roll about x_B, tilts about y_B, z_B) in noise units; the roll prior is given in rad
-    P0 = jnp.diag(jnp.concatenate([jnp.full(3, cfg.prior_pos_sigmas**2, dtype),
-                                   jnp.atleast_1d((cfg.prior_roll_rad / sig[1]) ** 2).astype(dtype),
-                                   jnp.full(2, cfg.prior_angle_sigmas**2, dtype)]))
-    J = obs.shape[1]
 
     def frame(carry, k):
         x, P = carry
-        x, P, nll = ekf_update(x, P, obs[:, k], mask[k], h_fn, retract, innov)
+        x, P, nll, K, L = _ekf_update_full(x, P, obs[:, k], mask[k], h_fn, retract, innov)
         x, P = propagate(x, P, k)  # after the last frame: unused (the field table covers it)
-        return (x, P), nll
+        return (x, P), (nll, K, L)
 
-    (_, _), nlls = jax.lax.scan(frame, (x0, P0), jnp.arange(J))
+    _, (nlls, K, L) = jax.lax.scan(frame, (x0, P0), jnp.arange(obs.shape[1]))
+    return nlls, K, L
+
+
+def window_nll(M_mu, moment_A_m2, weight_N, ell_m, temperature_K, field, obs, mask, x0, sig, *, dt, substeps,
+               cfg: KalmanConfig = KalmanConfig()):
+    """Filter NLL of one window: (nll, per-frame nll (J,)) — :func:`window_filter`."""
+    nlls, _, _ = window_filter(M_mu, moment_A_m2, weight_N, ell_m, temperature_K, field, obs, mask, x0, sig,
+                               dt=dt, substeps=substeps, cfg=cfg)
     return jnp.sum(nlls), nlls
+
+
+def window_innovations(M_mu, moment_A_m2, weight_N, ell_m, field, obs, mask, x0, sig, K, L, *, dt, substeps,
+                       cfg: KalmanConfig = KalmanConfig()):
+    """Whitened innovations w_k = L_k⁻¹ e_k (J, 5) of the frozen-gain predictor (0 at lost frames).
+
+    The predictor of the EKF with its gains K_k and innovation factors L_k held (computed once by
+    :func:`window_filter` at some θ₀): x̂ ← x̂ ⊞ K_k e_k at each valid frame, then the mean flow
+    Φ_dt over the frame's substeps.  At θ = θ₀ the innovations are the EKF's, so
+    ½|w|² + Σ log diag L + (5/2) log 2π per valid frame is the filter NLL there.  No covariance
+    and no Jacobian of the step: a primal program as light as the shooting residuals."""
+    step, retract, h_fn, innov, _, _, _ = _window_model(M_mu, moment_A_m2, weight_N, ell_m, 0.0 * M_mu[0, 0], field,
+                                                        sig, dt, cfg)
+
+    def frame(x, k):
+        e = innov(obs[:, k], h_fn(x))
+        w = jax.scipy.linalg.solve_triangular(L[k], e, lower=True) * mask[k]
+        x = retract(x, (K[k] @ e) * mask[k])
+        x, _ = jax.lax.scan(lambda xx, g: (step(xx, g), None), x, k * substeps + jnp.arange(substeps))
+        return x, w
+
+    _, w = jax.lax.scan(frame, x0, jnp.arange(obs.shape[1]))
+    return w
 
 
 def check_uniform(data: WindowData):
@@ -234,14 +285,26 @@ def _window_params(par, spec: WindowSpec, theta, data: WindowData, base, tempera
     return M_mu, data.moment * fm, data.weight * fw, ell, T, (x0.position_m.T, x0.quat.T)
 
 
+def _batched(f, in_axes):
+    return jax.vmap(f, in_axes=in_axes)
+
+
+def kalman_filter_terms(par, spec: WindowSpec, theta, data: WindowData, base, temperature_K, log_T_factor=0.0,
+                        cfg: KalmanConfig = KalmanConfig()):
+    """Every window's EKF (all logs stacked on N; vmapped): per-frame NLL (N, J) and the
+    :class:`Gains` (K (N, J, 6, 5), L (N, J, 5, 5)) of :func:`window_filter`."""
+    M_mu, mom, W, ell, T, x0 = _window_params(par, spec, theta, data, base, temperature_K, log_T_factor)
+    obs = jnp.concatenate([data.obs_pos, data.obs_ang])  # (5, J, N)
+    f = lambda M, m, w, t, fld, ob, mk, p0, q0: window_filter(  # noqa: E731
+        M, m, w, ell, t, fld, ob, mk, (p0, q0), data.sigma, dt=spec.dt_s, substeps=spec.substeps, cfg=cfg)
+    nlls, K, L = _batched(f, (0, 0, 0, 0, 2, 2, 1, 0, 0))(M_mu, mom, W, T, data.field, obs, data.mask, *x0)
+    return nlls, Gains(K, L)
+
+
 def kalman_nll_terms(par, spec: WindowSpec, theta, data: WindowData, base, temperature_K, log_T_factor=0.0,
                      cfg: KalmanConfig = KalmanConfig()):
     """Per-frame NLL (N, J) of every window (all logs stacked on N; vmapped)."""
-    M_mu, mom, W, ell, T, x0 = _window_params(par, spec, theta, data, base, temperature_K, log_T_factor)
-    obs = jnp.concatenate([data.obs_pos, data.obs_ang])  # (5, J, N)
-    f = lambda M, m, w, t, fld, ob, mk, p0, q0: window_nll(  # noqa: E731
-        M, m, w, ell, t, fld, ob, mk, (p0, q0), data.sigma, dt=spec.dt_s, substeps=spec.substeps, cfg=cfg)[1]
-    return jax.vmap(f, in_axes=(0, 0, 0, 0, 2, 2, 1, 0, 0))(M_mu, mom, W, T, data.field, obs, data.mask, *x0)
+    return kalman_filter_terms(par, spec, theta, data, base, temperature_K, log_T_factor, cfg)[0]
 
 
 def kalman_nll(par, spec, theta, data, base, temperature_K, log_T_factor=0.0, cfg: KalmanConfig = KalmanConfig()):
@@ -249,13 +312,42 @@ def kalman_nll(par, spec, theta, data, base, temperature_K, log_T_factor=0.0, cf
     return jnp.sum(kalman_nll_terms(par, spec, theta, data, base, temperature_K, log_T_factor, cfg))
 
 
-def fisher_terms(par, spec, theta, data, base, temperature_K, log_T_factor=0.0, cfg: KalmanConfig = KalmanConfig()):
-    """(NLL, gradient (n,), observed-information Hessian (n, n)) of :func:`kalman_nll` over
-    (θ, log_T_factor) stacked: forward-over-reverse (``jax.hessian``)."""
-    def f(u):
-        return kalman_nll(par, spec, u[:-1], data, base, temperature_K, u[-1], cfg)
+class Gains(NamedTuple):
+    """The filter's gains and innovation factors, frozen for the prediction-error fit."""
 
-    u = jnp.concatenate([jnp.asarray(theta), jnp.atleast_1d(jnp.asarray(log_T_factor, dtype=jnp.result_type(theta)))])
-    v, g = jax.value_and_grad(f)(u)
-    H = jax.jacfwd(jax.grad(f))(u)
-    return v, g, H
+    K: jnp.ndarray  # (N, J, 6, 5) Kalman gain (noise units)
+    L: jnp.ndarray  # (N, J, 5, 5) Cholesky factor of the innovation covariance S
+
+
+def kalman_innovations(par, spec: WindowSpec, theta, data: WindowData, base, gains: Gains,
+                       cfg: KalmanConfig = KalmanConfig()):
+    """Whitened innovations (N, J, 5) of the frozen-gain predictor (:func:`window_innovations`)
+    of every window at θ."""
+    M_mu, mom, W, ell, _, x0 = _window_params(par, spec, theta, data, base, 0.0, 0.0)
+    obs = jnp.concatenate([data.obs_pos, data.obs_ang])
+    f = lambda M, m, w, fld, ob, mk, p0, q0, K, L: window_innovations(  # noqa: E731
+        M, m, w, ell, fld, ob, mk, (p0, q0), data.sigma, K, L, dt=spec.dt_s, substeps=spec.substeps, cfg=cfg)
+    return _batched(f, (0, 0, 0, 2, 2, 1, 0, 0, 0, 0))(M_mu, mom, W, data.field, obs, data.mask, *x0, gains.K, gains.L)
+
+
+PEM_FD_STEP = 1e-5  # central-difference step in θ (O(1) scaled coordinates), as the shooting fit's
+
+
+def pem_normal_equations(par, spec, theta, data, base, gains: Gains, cfg: KalmanConfig = KalmanConfig(),
+                         h=PEM_FD_STEP):
+    """Gauss–Newton quantities of the prediction-error cost V(θ) = ½ Σ |w_k(θ)|² with the gains
+    frozen: (V, g = Jᵀw (n,), H = JᵀJ (n, n)), J = ∂w/∂θ by central differences (one vmapped
+    primal program over 2n + 1 points, error O(h²))."""
+    n = par.n
+    E = jnp.eye(n, dtype=jnp.result_type(theta))
+    steps = jnp.concatenate([jnp.zeros((1, n), E.dtype), h * E, -h * E])
+    w = jax.vmap(lambda d: kalman_innovations(par, spec, theta + d, data, base, gains, cfg))(steps)
+    Jw = ((w[1:n + 1] - w[n + 1:]) / (2.0 * h)).reshape(n, -1)
+    r = w[0].reshape(-1)
+    return 0.5 * r @ r, Jw @ r, Jw @ Jw.T
+
+
+def pem_cost(par, spec, theta, data, base, gains: Gains, cfg: KalmanConfig = KalmanConfig()):
+    """V(θ) = ½ Σ |w_k(θ)|² with the gains frozen (scalar)."""
+    w = kalman_innovations(par, spec, theta, data, base, gains, cfg)
+    return 0.5 * jnp.sum(w * w)

@@ -1,24 +1,55 @@
-"""Maximum-likelihood fit under thermal noise: minimise the Kalman-filter NLL of :mod:`.kalman`.
+"""Maximum-likelihood fit under thermal noise: the Kalman filter's prediction-error method.
 
 ``fit_kalman(logs, config)``:
 
 1. the multiple-shooting fit (:func:`.api.fit_logs`, from the default data-driven start or
    ``config.init``) gives the starting model — the shooting estimate is consistent (the
    Brownian kicks have zero mean), only its error bars are not;
-2. the filter NLL (:func:`.kalman.kalman_nll`, windows of ``config.window_s``, tracking noise
-   σ_p, σ_θ from meta.json or the options — not re-estimated from residuals: the filter
-   separates them from the diffusion — and the temperature from meta.json ``temperature_K``,
-   else 293.15 K, or fitted with ``fit_temperature``) is minimised over θ (the same
-   parametrisation, :mod:`.parametrization`, re-based at the shooting estimate so θ = 0 is it)
-   by damped quasi-Newton steps (the exact Hessian ``jax.hessian`` at the start, BFGS updates
-   after each accepted step, a bounded step |Δθ|∞ ≤ 0.5, Levenberg damping on rejection);
-3. standard errors: Σ_θ = H⁻¹, the inverse observed information (Hessian of the NLL) at the
-   optimum, over the identified coordinates (:func:`.uncertainty.theta_covariance`, s² = 1:
-   the NLL is a proper likelihood); physical values by the delta method (G = ∂v/∂θ).
+2. the EKF of :mod:`.kalman` (windows of ``config.window_s``, tracking noise σ_p, σ_θ from
+   meta.json or the options — not re-estimated from residuals: the filter separates them from
+   the diffusion —, the temperature from meta.json ``temperature_K``, else 293.15 K) runs at θ
+   (the same parametrisation, :mod:`.parametrization`, re-based at the shooting estimate so
+   θ = 0 is it) and its gains K_k and innovation factors L_k (S_k = L_k L_kᵀ) are frozen;
+3. Levenberg–Marquardt on the prediction-error cost V(θ) = ½ Σ_k |L_k⁻¹ e_k(θ)|², e_k the
+   innovations of the frozen-gain predictor (:func:`.kalman.kalman_innovations`; Jacobian by
+   central differences, :func:`.kalman.pem_normal_equations`), plus a weak prior
+   ½|θ − θ₀|²/σ₀² (σ₀ = ``PRIOR_SIGMA`` = 1: one e-fold of each scale, θ₀ the shooting
+   estimate) that bounds the steps along combinations the log does not determine (the abf
+   translation block: undamped Gauss–Newton steps of 10–100 there stalled the fit at the trust
+   bound); a step (λ raised until |Δθ|∞ ≤ ``config.max_step``) is taken when the filter NLL,
+   the gains recomputed at the trial point, decreases — the gains are re-frozen at every
+   accepted point.  Stop when the Gauss–Newton decrement ½ gᵀH⁻¹g falls below ``tol`` ('tol')
+   or no damped step lowers the NLL ('lambda'; converged when the decrement is ≤ ½, i.e. the
+   point is within ~1 SE of the prediction-error stationary point).  At that fixed point the
+   innovations are the EKF's own and ∂V/∂θ = 0 with the gains held: the prediction-error
+   estimate (Ljung, *System Identification*, ch. 7).  It is consistent — at the true θ the
+   innovations are white and independent of the past, so E ∂V/∂θ = 0 whatever the gains'
+   dependence on θ — and needs no derivative of the filter's covariance recursion (the
+   Hessian of the full filter NLL is third-order autodiff through the step's Jacobian: its
+   compile did not finish in 12 minutes; these programs compile in seconds);
+4. under Brownian motion (temperature > 0), the coordinates the drift leaves undetermined
+   (prediction-error SE > ``WEAK_SE`` = 0.3: on abf the translation block A, the ω_y couplings
+   and the tracked offset) are fitted by the filter NLL itself (:func:`_diffusion_block`:
+   L-BFGS-B, central-difference gradients batched in one filter call, on ≤ 8 windows), C22 —
+   never driven, m × B ⊥ m — is profiled the same way (:func:`_profile_c22`), and step 3 runs
+   again from there.  Through the fluctuation–dissipation theorem these set the process noise
+   Q = 2 k_B T M dt; left at the shooting fit's values (4–60× off on abf) the filter expected
+   3.6× the angle variance it saw and C33 came out 8–18 % high;
+5. standard errors: Σ_θ = (JᵀJ)⁻¹ of the whitened innovations at θ̂ (the asymptotic
+   covariance of the prediction-error estimate with white innovations of covariance S_k,
+   s² = 1: the residuals are whitened by the filter's own S_k, which carries the process noise),
+   over the identified coordinates (:func:`.uncertainty.theta_covariance`; the prior left out of
+   the information, so weakly determined coordinates keep their large errors); physical values by
+   the delta method (G = ∂v/∂θ).  The information the *variance* S_k(θ) carries about θ (the
+   diffusion ∝ k_B T M) is left out: the intervals are, if anything, conservative.
+
+``fit_temperature``: the log temperature factor is profiled (bounded Brent on the filter NLL
+at θ̂, standard error from its curvature), then θ is refitted at that temperature.
 
 The result is a :class:`.api.FitResult` whose ``model`` is model format v1 with
-``fit.estimator = "kalman"`` and the filter's figures (``nll``, ``nll_shooting_start``, the
-temperature used, iterations), the compensation angles recomputed at the filter's estimate.
+``fit.estimator = "kalman"`` and the filter's figures (``nll`` — the filter NLL at θ̂ —,
+``nll_shooting_start``, the temperature used, iterations), the compensation angles recomputed
+at the filter's estimate.
 """
 
 from __future__ import annotations
@@ -35,11 +66,11 @@ from helixjax.model_file import model_from_mobility
 from helixjax.swimmer import BOLTZMANN_J_PER_K
 
 from . import api
-from .kalman import KalmanConfig, check_uniform, kalman_nll
-from .parametrization import mobility_from_theta
+from .kalman import KalmanConfig, check_uniform, kalman_filter_terms, pem_cost, pem_normal_equations
+from .parametrization import base_model, mobility_from_theta, tracked_offset_m
 from .uncertainty import correlation, identifiability_warnings, theta_covariance
 
-__all__ = ["fit_kalman", "fit_kalman_batch", "log_temperatures", "diffusion_ratio", "choose_estimator", "DEFAULT_TEMPERATURE_K"]
+__all__ = ["fit_kalman", "fit_kalman_batch", "gauss_newton_decrement", "log_temperatures", "diffusion_ratio", "choose_estimator", "DEFAULT_TEMPERATURE_K"]
 
 DEFAULT_TEMPERATURE_K = 293.15
 
@@ -83,69 +114,241 @@ def choose_estimator(result, logs, config, threshold=0.3):
     return ("kalman" if r >= threshold else "shooting"), r
 
 
-_NLL_CACHE = {}
+_PROGRAMS = {}
+PRIOR_SIGMA = 1.0  # weak prior on θ around the shooting estimate (scaled coordinates; e-fold)
 
 
 def _programs(par, spec, kcfg):
+    """Compiled, batched (leading axis B on θ, data, T, log-T factor, gains) programs:
+    filter (NLL (B,), gains), frozen-gain normal equations (V, g, H) and frozen-gain cost V."""
     key = (par, spec, kcfg)
-    if key not in _NLL_CACHE:
-        def f(u, data, base, T):
-            return kalman_nll(par, spec, u[:-1], data, base, T, u[-1], kcfg)
+    if key not in _PROGRAMS:
+        def filt(th, data, base, T, ltf):
+            nlls, gains = kalman_filter_terms(par, spec, th, data, base, T, ltf, kcfg)
+            return jnp.sum(nlls), gains
 
-        _NLL_CACHE[key] = (jit_fast_compile(f), jit_fast_compile(jax.value_and_grad(f)), jit_fast_compile(jax.hessian(f)))
-    return _NLL_CACHE[key]
+        normal = lambda th, data, base, g: pem_normal_equations(par, spec, th, data, base, g, kcfg)  # noqa: E731
+        cost = lambda th, data, base, g: pem_cost(par, spec, th, data, base, g, kcfg)  # noqa: E731
+        _PROGRAMS[key] = (jit_fast_compile(jax.vmap(filt, in_axes=(0, 0, None, 0, 0))),
+                          jit_fast_compile(jax.vmap(normal, in_axes=(0, 0, None, 0))),
+                          jit_fast_compile(jax.vmap(cost, in_axes=(0, 0, None, 0))))
+    return _PROGRAMS[key]
 
 
-def _newton(u0, vg, hess, data, base, T, free, max_iter, max_step, tol, bar):
-    """Damped quasi-Newton on the NLL: the exact Hessian at the start, BFGS updates after each
-    accepted step (a Hessian costs ~n gradients), Levenberg damping on rejection; the exact
-    Hessian again at the end (for the standard errors)."""
-    m = free.astype(float)
-    u = np.asarray(u0, dtype=float)
-    v, g = (np.asarray(a) for a in vg(jnp.asarray(u), data, base, T))
-    g = g * m
-    H = np.asarray(hess(jnp.asarray(u), data, base, T))
-    H = 0.5 * (H + H.T) * m[:, None] * m[None, :] + np.diag(1.0 - m)
-    lam, it, reason, drop, step = 1e-3, 0, "max_iter", np.inf, np.zeros_like(u)
+def _damped_step(H, g, lam, max_step):
+    """LM step −(H + λ diag H)⁻¹ g with λ raised (×4) until |step|∞ ≤ ``max_step``: a trust
+    region in the scaled coordinates that shrinks the weakly determined combinations first
+    (instead of scaling the whole step down to the bound).  Returns (step, λ used)."""
+    d = np.abs(np.diag(H)) + 1e-12 * max(np.abs(np.diag(H)).max(), 1e-300)
+    for _ in range(40):
+        s = -np.linalg.lstsq(H + lam * np.diag(d), g, rcond=None)[0]
+        if np.max(np.abs(s)) <= max_step:
+            break
+        lam *= 4.0
+    return s * min(1.0, max_step / max(np.max(np.abs(s)), 1e-300)), lam
+
+
+def gauss_newton_decrement(H, g):
+    """½ gᵀ H⁺ g: the cost drop the undamped Gauss–Newton step predicts — in NLL units, ½ the
+    squared distance to the stationary point in standard errors (the convergence measure)."""
+    return 0.5 * float(g @ np.linalg.lstsq(H, g, rcond=1e-12)[0])
+
+
+def _pem_lm(progs, th, datas, base, T, ltf, *, max_iter, max_step, tol, bar=None):
+    """Levenberg–Marquardt for the prediction-error estimate (module docstring), a batch of B logs
+    at once (per-log damping and stopping): the step from the frozen-gain normal equations, taken
+    when it lowers the frozen-gain cost (+ prior), the gains re-frozen at every accepted point;
+    converged when the Gauss–Newton decrement at fresh gains is below ``tol`` (a fixed point of
+    θ ↦ argmin V(·; K(θ))).
+
+    Returns (θ (B, n), NLL (B,), gains at θ, (V, g, H) at θ, iterations, stop reasons)."""
+    filt, normal0, cost = progs
+    th = np.array(th, dtype=float)
+    B = th.shape[0]
+    th_prior = th.copy()
+    wp = 1.0 / PRIOR_SIGMA**2
+
+    def normal(t, d, b, gn):  # the weak prior ½ Σ (θ − θ₀)²/σ² on top of the innovations
+        V_, g_, H_ = (np.array(a) for a in normal0(t, d, b, gn))
+        dt_ = np.asarray(t) - th_prior
+        return V_ + 0.5 * wp * np.sum(dt_**2, axis=1), g_ + wp * dt_, H_ + wp * np.eye(th.shape[1])[None]
+
+    def prior(t):
+        return 0.5 * wp * np.sum((t - th_prior) ** 2, axis=1)
+
+    nll, gains = filt(jnp.asarray(th), datas, base, T, ltf)
+    nll = np.array(nll) + prior(th)
+    V, g, H = normal(jnp.asarray(th), datas, base, gains)
+    lam = np.full(B, 1e-3)
+    done = np.zeros(B, bool)
+    reason = np.array(["max_iter"] * B, dtype=object)
+    it = 0
     for it in range(1, max_iter + 1):
-        d = np.abs(np.diag(H)) + 1e-12 * np.abs(np.diag(H)).max()
-        accepted = False
-        for _ in range(10):
-            try:
-                step = -np.linalg.solve(H + lam * np.diag(d), g) * m
-            except np.linalg.LinAlgError:
-                lam *= 10.0
+        steps = np.zeros_like(th)
+        for b in np.flatnonzero(~done):
+            if gauss_newton_decrement(H[b], g[b]) < tol:
+                done[b], reason[b] = True, "tol"
                 continue
-            step *= min(1.0, max_step / max(np.max(np.abs(step)), 1e-300))
-            v1, g1 = (np.asarray(a) for a in vg(jnp.asarray(u + step), data, base, T))
-            g1 = g1 * m
-            if np.isfinite(v1) and v1 <= v:
-                drop = float(v - v1)
-                yv = g1 - g
-                sy = float(step @ yv)
-                if sy > 1e-12 * float(np.linalg.norm(step) * np.linalg.norm(yv)):  # BFGS update, kept SPD
-                    Hs = H @ step
-                    H = H - np.outer(Hs, Hs) / float(step @ Hs) + np.outer(yv, yv) / sy
-                u, v, g = u + step, v1, g1
-                lam = max(lam / 10.0, 1e-9)
-                accepted = True
-                break
-            lam *= 10.0
+            steps[b], lam[b] = _damped_step(H[b], g[b], lam[b], max_step)
+        if done.all():
+            break
+        # the trial judged on the frozen-gain cost (the prediction-error criterion at the current gains)
+        V1 = np.asarray(cost(jnp.asarray(th + steps), datas, base, gains)) + prior(th + steps)
+        ok = (~done) & np.isfinite(V1) & (V1 < V)
+        lam = np.where(ok, np.maximum(lam / 3.0, 1e-9), np.where(done, lam, lam * 4.0))
+        for b in np.flatnonzero((~done) & (~ok) & (lam > 1e8)):
+            done[b], reason[b] = True, "lambda"
+        if ok.any():  # re-freeze the gains at the accepted points
+            th = np.where(ok[:, None], th + steps, th)
+            nll1, gains1 = filt(jnp.asarray(th), datas, base, T, ltf)
+            sel = lambda a, b_: jnp.where(ok.reshape((-1,) + (1,) * (a.ndim - 1)), a, b_)  # noqa: E731
+            nll = np.where(ok, np.asarray(nll1) + prior(th), nll)
+            gains = jax.tree_util.tree_map(sel, gains1, gains)
+            V1, g1, H1 = normal(jnp.asarray(th), datas, base, gains)
+            V, g, H = (np.where(ok.reshape((-1,) + (1,) * (a.ndim - 1)), a, b_) for a, b_ in ((V1, V), (g1, g), (H1, H)))
         if bar is not None:
             bar.update(1)
-            bar.set_postfix(nll=f"{float(v):.6g}", lam=f"{lam:.1e}")
-        if not accepted:
-            reason = "lambda"
-            break
-        if drop < tol or float(np.max(np.abs(step))) < 1e-6:
-            reason = "tol"
-            break
-    H = np.asarray(hess(jnp.asarray(u), data, base, T))
-    return u, float(v), g, 0.5 * (H + H.T), it, reason
+            bar.set_postfix(nll=f"{float(nll.sum()):.6g}", lam=f"{float(lam.max()):.1e}")
+    V, g, H = (np.array(a) for a in normal0(jnp.asarray(th), datas, base, gains))  # the data's own information
+    return th, nll - prior(th), gains, (V, g, H), it, list(reason)
+
+
+def start_at_fitted_pose(data, spec, start):
+    """Centre each window's filter prior on the shooting fit's fitted start (its
+    ``diagnostics['initial_pose']``) instead of the windows' observation-based reference, when the
+    window layouts agree (else ``data`` unchanged).
+
+    Why: the EKF linearises around its running estimate; from the reference (a line through the
+    first frames, the roll from a steady phase lag) its first updates correct errors of several σ
+    and a roll error of up to ~0.5 rad, and the linearisation errors of those updates enter the
+    likelihood.  The prior stays diffuse (KalmanConfig), so the window's data is not counted
+    twice; only the point of linearisation moves."""
+    pose = (start.diagnostics or {}).get("initial_pose")
+    if pose is None or tuple(pose["t_start_s"]) != tuple(spec.t_start_s) or \
+            tuple(pose["log_index"]) != tuple(spec.log_index):
+        return data
+    dtype = data.p_ref.dtype
+    return data._replace(p_ref=jnp.asarray(pose["point_m"], dtype), ang_ref=jnp.asarray(pose["angles_rad"], dtype),
+                         roll_ref=jnp.asarray(pose["roll_rad"], dtype))
+
+
+C22_INDEX = 4  # ω_y: rotation about the magnet axis y_B (never driven: m × B ⊥ m)
+
+
+def c22_positive_bound(M):
+    """Smallest M[4, 4] keeping the mobility positive definite (the Schur bound m₄ᵀ M₋₄⁻¹ m₄)."""
+    idx = [i for i in range(6) if i != C22_INDEX]
+    m4 = M[idx, C22_INDEX]
+    return float(m4 @ np.linalg.solve(M[np.ix_(idx, idx)], m4))
+
+
+def _profile_c22(filt, M0, mu_ref, ell, ell_scale, d1, T1, n, bounds_factor=100.0):
+    """C22 by the filter NLL (bounded Brent on log C22, θ = 0), the rest of M held.
+
+    Rotation about the magnet axis is never driven (the magnetic torque m × B is ⊥ m), so the
+    drift of a log carries no information on C22 and the shooting fit leaves it wherever the
+    Cholesky entries it does fit put it (on abf 60× the truth: its row holds the fitted ω_y–v
+    couplings).  The rotational *diffusion* about y_B ∝ k_B T C22 tilts the axis, which the
+    cameras see: under Brownian motion the filter NLL determines it.  A 60× C22 made the filter
+    expect 3.6× the measured angle variance and pushed C33 12 % off on the abf excite log."""
+    from scipy.optimize import minimize_scalar
+
+    c33 = float(M0[5, 5])
+    lo = max(c22_positive_bound(M0) * 1.0001, c33 / bounds_factor)
+    hi = max(c33 * bounds_factor, lo * 10.0)
+
+    def with_c22(x):
+        M = np.array(M0, dtype=float)
+        M[C22_INDEX, C22_INDEX] = x
+        return M
+
+    def nll(lx):
+        base = base_model(with_c22(math.exp(lx)), mu_ref, ell, ell_scale)
+        return float(np.asarray(filt(jnp.zeros((1, n)), d1, base, T1, jnp.zeros(1))[0])[0])
+
+    r = minimize_scalar(nll, bounds=(math.log(lo), math.log(hi)), method="bounded", options=dict(xatol=1e-2))
+    return with_c22(math.exp(float(r.x))), dict(C22_start=float(M0[C22_INDEX, C22_INDEX]), C22=math.exp(float(r.x)),
+                                                bounds=[lo, hi], evaluations=int(r.nfev))
+
+
+DIFFUSION_MIN_RATIO = 0.1  # Brownian spread / tracking noise below which the diffusion carries no information
+DIFFUSION_WINDOWS = 8  # windows (evenly spread) the diffusion block's NLL uses: its coordinates are nuisances
+
+
+def _window_subset(spec, d1, T1, k):
+    """(spec, batched data, T) restricted to ≤ k windows evenly spread over all of them."""
+    N = spec.n_windows
+    if N <= k:
+        return spec, d1, T1
+    idx = np.unique(np.round(np.linspace(0, N - 1, k)).astype(int))
+    sub = {f: (getattr(d1, f) if f == "sigma" else getattr(d1, f)[..., idx]) for f in d1._fields}
+    spec_s = spec._replace(n_windows=len(idx), log_index=tuple(spec.log_index[i] for i in idx),
+                           t_start_s=tuple(spec.t_start_s[i] for i in idx),
+                           n_obs=int(np.asarray(sub["mask"]).sum()))
+    return spec_s, type(d1)(**sub), T1[:, idx]
+
+
+WEAK_SE = 0.3  # θ coordinates with a drift-only (prediction-error) SE above this are fitted by the NLL
+
+
+def _diffusion_block(filt, th, weak, d1, base, T1, ltf, *, h=1e-4, max_iter=12, half_width=3.0):
+    """Minimise the filter NLL (+ the weak prior about the current point) over the θ coordinates
+    ``weak`` (those the drift leaves undetermined), the others held: L-BFGS-B with central-difference
+    gradients, all 2k + 1 points of a gradient in one batched filter call.
+
+    The prediction-error steps cannot move these: with the gains frozen, a coordinate that does not
+    change the drift has no Gauss–Newton direction — but through the fluctuation–dissipation
+    theorem it sets the process noise Q = 2 k_B T M dt, and so the filter's S_k.  On abf the
+    shooting fit leaves A and the ω_y couplings 4–60× off; with them the filter expected 3.6× the
+    angle variance it saw and biased C33 by +8–18 %; with the truth's A, B, C22 it recovers C33 to
+    0.5 %."""
+    from scipy.optimize import minimize
+
+    weak = np.flatnonzero(weak)
+    k = len(weak)
+    if k == 0:
+        return th, 0
+    center = np.array(th[0], dtype=float)
+    P = 2 * k + 1
+    dP = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (P,) + x.shape[1:]), d1)
+    TP = jnp.broadcast_to(T1, (P,) + T1.shape[1:])
+    lP = jnp.broadcast_to(jnp.asarray(ltf), (P,))
+    E = np.concatenate([np.zeros((1, k)), h * np.eye(k), -h * np.eye(k)])
+    wp = 1.0 / PRIOR_SIGMA**2
+    count = [0]
+
+    def fg(u):
+        pts = np.repeat(center[None], P, axis=0)
+        pts[:, weak] = u[None] + E
+        v = np.asarray(filt(jnp.asarray(pts), dP, base, TP, lP)[0])
+        count[0] += 1
+        du = u - center[weak]
+        return float(v[0] + 0.5 * wp * du @ du), (v[1:k + 1] - v[k + 1:]) / (2 * h) + wp * du
+
+    u0 = center[weak]
+    r = minimize(fg, u0, jac=True, method="L-BFGS-B", bounds=[(a - half_width, a + half_width) for a in u0],
+                 options=dict(maxiter=max_iter))
+    out = center.copy()
+    out[weak] = r.x
+    return out[None], count[0]
+
+
+def _profile_temperature(filt, th, datas, base, T, bounds=(-3.0, 3.0), h=0.02):
+    """argmin over the log temperature factor of the filter NLL at θ (Brent, bounded), and its
+    standard error from the curvature (second difference, step ``h``)."""
+    from scipy.optimize import minimize_scalar
+
+    def nll(x):
+        return float(np.asarray(filt(jnp.asarray(th), datas, base, T, jnp.full((th.shape[0],), x)))[0].sum())
+
+    r = minimize_scalar(nll, bounds=bounds, method="bounded", options=dict(xatol=1e-3))
+    x = float(r.x)
+    c = (nll(x + h) - 2.0 * nll(x) + nll(x - h)) / (h * h)
+    return x, (1.0 / math.sqrt(c) if c > 0 else float("nan"))
 
 
 def fit_kalman(logs, config: api.FitConfig = api.FitConfig(), *, start=None, fit_temperature=False,
-               kalman_config: KalmanConfig = KalmanConfig(), max_iter=30, tol=1e-3) -> api.FitResult:
+               kalman_config: KalmanConfig = KalmanConfig(), max_iter=50, tol=1e-2) -> api.FitResult:
     """Kalman-filter maximum-likelihood fit (module docstring).  ``start`` — a shooting
     :class:`.api.FitResult` to start from (default: run :func:`.api.fit_logs`)."""
     t_wall = time.perf_counter()
@@ -160,25 +363,51 @@ def fit_kalman(logs, config: api.FitConfig = api.FitConfig(), *, start=None, fit
     sig = tuple(s if s is not None else d for s, d in zip(stated, sigma))
     par, base, data, spec, th0, _, knowns = api.problem_for(logs, config, st, ell_fit, sig, dt)
     check_uniform(data)
+    data = start_at_fitted_pose(data, spec, start)
     temps = np.asarray(log_temperatures(logs))
     T = jnp.asarray(temps[np.asarray(spec.log_index)])
-    f, vg, hess = _programs(par, spec, kalman_config)
-    u0 = np.concatenate([np.zeros(par.n), [0.0]])
-    free = np.ones(par.n + 1, bool)
-    free[-1] = bool(fit_temperature)
+    progs = _programs(par, spec, kalman_config)
+    d1 = jax.tree_util.tree_map(lambda x: x[None], data)
+    T1 = T[None]
     bar = None
     if config.progress:
         from tqdm.auto import tqdm
-        bar = tqdm(total=max_iter, leave=False, desc="identify (Kalman filter NLL, Newton)")
-    nll0 = float(f(jnp.asarray(u0), data, base, T))
-    u, nll, g, H, iters, reason = _newton(u0, vg, hess, data, base, T, free, max_iter, float(config.max_step), tol, bar)
+        bar = tqdm(total=max_iter * (2 if fit_temperature else 1), leave=False,
+                   desc="identify (Kalman filter, prediction-error Gauss–Newton)")
+    th0 = np.zeros((1, par.n))
+    nll0 = float(np.asarray(progs[0](jnp.asarray(th0), d1, base, T1, jnp.zeros(1))[0])[0])
+    ltf, ltf_std = 0.0, float("nan")
+    kw = dict(max_iter=max_iter, max_step=float(config.max_step), tol=tol, bar=bar)
+    th, nll, gains, (V, g, H), iters, reasons = _pem_lm(progs, th0, d1, base, T1, jnp.zeros(1), **kw)
+    diffusion = None
+    spread = max(diffusion_ratio(M0, mu_ref, lg, config.window_s, sig) for lg in logs)
+    if np.all(temps > 0) and spread >= DIFFUSION_MIN_RATIO:  # what the drift leaves open, the diffusion may set
+        se = np.sqrt(np.clip(np.diag(np.linalg.pinv(0.5 * (H[0] + H[0].T), rcond=1e-12)), 0.0, None))
+        weak = se > WEAK_SE
+        nll_before = float(nll[0])
+        spec_d, d1_d, T1_d = _window_subset(spec, d1, T1, DIFFUSION_WINDOWS)
+        th, n_eval = _diffusion_block(_programs(par, spec_d, kalman_config)[0], th, weak, d1_d, base, T1_d, 0.0)
+        M1 = np.asarray(mobility_from_theta(par, jnp.asarray(th[0]), base))  # re-base there, then C22
+        M1, c22_info = _profile_c22(progs[0], 0.5 * (M1 + M1.T), mu_ref, ell_fit, st.ell_scale_m, d1, T1, par.n)
+        ell_fit = float(np.asarray(tracked_offset_m(par, jnp.asarray(th[0]), base)))
+        base = base_model(M1, mu_ref, ell_fit, st.ell_scale_m)
+        th, nll, gains, (V, g, H), it2, reasons = _pem_lm(progs, np.zeros((1, par.n)), d1, base, T1, jnp.zeros(1),
+                                                          **kw)
+        iters += it2
+        diffusion = dict(coordinates=[par.names[i] for i in np.flatnonzero(weak)], filter_calls=n_eval,
+                         nll_before=nll_before, nll_after=float(nll[0]), c22_profile=c22_info)
+    if fit_temperature:
+        if not np.all(temps > 0):
+            raise ValueError("fit_temperature: the logs' temperature_K must be > 0 (it scales the process noise)")
+        ltf, ltf_std = _profile_temperature(progs[0], th, d1, base, T1)
+        th, nll, gains, (V, g, H), it2, reasons = _pem_lm(progs, th, d1, base, T1, jnp.full(1, ltf), **kw)
+        iters += it2
     if bar is not None:
         bar.close()
-    idx = np.flatnonzero(free)
-    cov_f, ident_f, ev = theta_covariance(H[np.ix_(idx, idx)], 1.0)
-    theta = u[: par.n]
-    cov = cov_f[: par.n, : par.n] if fit_temperature else cov_f
-    ident = ident_f[: par.n]
+    reason = reasons[0]
+    nll, g, H = float(nll[0]), g[0], 0.5 * (H[0] + H[0].T)
+    cov, ident, ev = theta_covariance(H, 1.0)
+    theta = th[0]
     names, v, G = api._physical_and_jacobian(par, theta, base, knowns)
     vals = dict(zip(names, (float(x) for x in v)))
     f_op, B0 = api.operating_point(logs)
@@ -189,14 +418,23 @@ def fit_kalman(logs, config: api.FitConfig = api.FitConfig(), *, start=None, fit
     head = [i for i, n in enumerate(names) if n in ("C11", "C13", "C33", "D11", "A11", "A22_A33", "lever_arm_m")]
     warnings += identifiability_warnings([names[i] for i in head], [vals[names[i]] for i in head], std_arr[head],
                                          corr[np.ix_(head, head)], free=par.free)
-    T_used = temps * math.exp(float(u[-1]))
-    T_std = None
-    if fit_temperature and np.isfinite(cov_f[-1, -1]):
-        T_std = [float(t * math.sqrt(cov_f[-1, -1])) for t in T_used]
-    converged = reason in ("tol",) and bool(start.quality.get("converged", True))
+    T_used = temps * math.exp(ltf)
+    T_std = [float(t * ltf_std) for t in T_used] if fit_temperature and np.isfinite(ltf_std) else None
+    decrement = gauss_newton_decrement(H, g)
+    # how far the remaining Gauss–Newton step would move the headline values, in their standard
+    # errors: 'lambda' (no damped step lowers the filter NLL) is converged when that is ≤ ½ (the
+    # NLL's and the prediction-error stationary points differ along weakly determined combinations)
+    gn = np.linalg.lstsq(H, -g, rcond=1e-12)[0]
+    dv = G @ gn
+    moves = [abs(dv[i]) / std[nm] for i, nm in enumerate(names[:len(dv)])
+             if nm in ("C11", "C13", "C33", "D11") and std.get(nm)]
+    remaining_se = float(max(moves)) if moves else float("inf")
+    converged = reason == "tol" or (reason == "lambda" and remaining_se <= 0.5)
     quality = dict(start.quality)
     quality.update(estimator="kalman", converged=converged, stop=reason, kalman_iterations=iters, nll=nll,
-                   nll_shooting_start=nll0, gradient_norm=float(np.linalg.norm(g[free])),
+                   gauss_newton_decrement=decrement, remaining_step_headline_se=remaining_se,
+                   diffusion_block=diffusion,
+                   nll_shooting_start=nll0, gradient_norm=float(np.linalg.norm(g)),
                    temperature_K=[float(t) for t in T_used], temperature_fitted=bool(fit_temperature),
                    temperature_std_K=T_std, sigma_position_m=float(sig[0]), sigma_angle_rad=float(sig[1]),
                    window_s=config.window_s, n_windows=spec.n_windows, dt_s=spec.dt_s,
@@ -218,54 +456,37 @@ def fit_kalman(logs, config: api.FitConfig = api.FitConfig(), *, start=None, fit
                          [n for n in names if std[n] is not None], start.diagnostics)
 
 
-_BATCH_CACHE = {}
-
-
 def fit_kalman_batch(datas, par, spec, base, temperature_K, *, kalman_config: KalmanConfig = KalmanConfig(),
-                     theta0=None, max_iter=20, max_step=0.5, tol=1e-3):
+                     theta0=None, poses=None, diffusion=True, max_iter=50, max_step=0.5, tol=1e-2):
     """Fit a batch of logs of identical window layout (leading batch axis B on ``datas``' leaves)
-    with one vmapped, compiled NLL/gradient/Hessian program; θ per log, temperature held.
+    with the vmapped prediction-error programs of :func:`fit_kalman`; θ per log, temperature held
+    (``temperature_K`` (N,) per window, shared by the batch).  ``theta0``, ``poses`` — the shooting
+    batch's estimates and fitted window starts (``fit_windows_batch(..., return_poses=True)``):
+    start there and centre the filters' priors on those starts (:func:`start_at_fitted_pose`).
+    ``diffusion``: fit the drift-undetermined coordinates by the NLL per log (:func:`_diffusion_block`),
+    then the prediction-error steps again.
 
-    Returns (θ (B, n), covariance of θ (B, n, n) — the inverse Hessian, NaN rows for unidentified
-    coordinates —, NLL (B,), stop reasons)."""
-    key = (par, spec, kalman_config)
-    if key not in _BATCH_CACHE:
-        f = lambda t, d, T: kalman_nll(par, spec, t, d, base, T, 0.0, kalman_config)  # noqa: E731
-        _BATCH_CACHE[key] = (jit_fast_compile(jax.vmap(jax.value_and_grad(f), in_axes=(0, 0, None))),
-                             jit_fast_compile(jax.vmap(jax.hessian(f), in_axes=(0, 0, None))))
-    vg, hess = _BATCH_CACHE[key]
+    Returns (θ (B, n), covariance of θ (B, n, n) — (JᵀJ)⁻¹ of the whitened innovations, NaN rows
+    for unidentified coordinates —, NLL (B,), stop reasons)."""
     B = datas.mask.shape[0]
     th = np.zeros((B, par.n)) if theta0 is None else np.array(theta0, dtype=float)
-    v, g = (np.asarray(a) for a in vg(jnp.asarray(th), datas, temperature_K))
-    H = np.asarray(hess(jnp.asarray(th), datas, temperature_K))
-    H = 0.5 * (H + np.swapaxes(H, 1, 2))
-    lam = np.full(B, 1e-3)
-    done = np.zeros(B, bool)
-    reason = np.array(["max_iter"] * B, dtype=object)
-    for _ in range(max_iter):
-        steps = np.zeros_like(th)
-        for b in np.flatnonzero(~done):
-            d = np.abs(np.diag(H[b])) + 1e-12 * np.abs(np.diag(H[b])).max()
-            s = -np.linalg.solve(H[b] + lam[b] * np.diag(d), g[b])
-            steps[b] = s * min(1.0, max_step / max(np.max(np.abs(s)), 1e-300))
-        v1, g1 = (np.asarray(a) for a in vg(jnp.asarray(th + steps), datas, temperature_K))
-        for b in np.flatnonzero(~done):
-            if np.isfinite(v1[b]) and v1[b] <= v[b]:
-                drop, s, yv = v[b] - v1[b], steps[b], g1[b] - g[b]
-                sy = float(s @ yv)
-                if sy > 1e-12 * float(np.linalg.norm(s) * np.linalg.norm(yv)):
-                    Hs = H[b] @ s
-                    H[b] = H[b] - np.outer(Hs, Hs) / float(s @ Hs) + np.outer(yv, yv) / sy
-                th[b], v[b], g[b] = th[b] + s, v1[b], g1[b]
-                lam[b] = max(lam[b] / 10.0, 1e-9)
-                if drop < tol or np.max(np.abs(s)) < 1e-6:
-                    done[b], reason[b] = True, "tol"
-            else:
-                lam[b] *= 10.0
-                if lam[b] > 1e8:
-                    done[b], reason[b] = True, "lambda"
-        if done.all():
-            break
-    H = np.asarray(hess(jnp.asarray(th), datas, temperature_K))
+    if poses is not None:
+        dtype = datas.p_ref.dtype
+        datas = datas._replace(p_ref=jnp.asarray(poses["point_m"], dtype), ang_ref=jnp.asarray(poses["angles_rad"], dtype),
+                               roll_ref=jnp.asarray(poses["roll_rad"], dtype))
+    T = jnp.broadcast_to(jnp.asarray(temperature_K), (B,) + jnp.shape(temperature_K))
+    progs = _programs(par, spec, kalman_config)
+    kw = dict(max_iter=max_iter, max_step=max_step, tol=tol)
+    th, nll, _, (_, _, H), _, reasons = _pem_lm(progs, th, datas, base, T, jnp.zeros(B), **kw)
+    if diffusion and np.all(np.asarray(temperature_K) > 0):  # per log, as fit_kalman (C22 not profiled here)
+        spec_d = None
+        for b in range(B):
+            se = np.sqrt(np.clip(np.diag(np.linalg.pinv(0.5 * (H[b] + H[b].T), rcond=1e-12)), 0.0, None))
+            d_b = jax.tree_util.tree_map(lambda x: x[b:b + 1], datas)
+            spec_d, d_d, T_d = _window_subset(spec, d_b, T[b:b + 1], DIFFUSION_WINDOWS)
+            th_b, _ = _diffusion_block(_programs(par, spec_d, kalman_config)[0], th[b:b + 1], se > WEAK_SE, d_d, base,
+                                       T_d, 0.0)
+            th[b] = th_b[0]
+        th, nll, _, (_, _, H), _, reasons = _pem_lm(progs, th, datas, base, T, jnp.zeros(B), **kw)
     covs = np.stack([theta_covariance(0.5 * (H[b] + H[b].T), 1.0)[0] for b in range(B)])
-    return th, covs, v, list(reason)
+    return th, covs, nll, reasons

@@ -279,9 +279,15 @@ def test_same_log_twice_warns_and_failed_fit_is_written(small_log, tmp_path, cap
     assert rc == 3 and obj["fit"]["converged"] is False and "did not converge" in err
     assert any("did not converge" in w and "position residuals" in w for w in obj["fit"]["warnings"])
     assert (tmp_path / "m_fit.png").is_file()
-    # no start converged, so every data-driven start was tried and the best is named
+    # no start converged, so every distinct data-driven start was tried (duplicates once) and the best is named
+    from helixjax.identify import FitConfig
+    from helixjax.identify.api import starts_for
+    from helixjax.logs import read_log
+
+    n_distinct = len(starts_for([read_log(small_log)] * 2, FitConfig(progress=False)))  # the folder given twice
     tried = obj["fit"]["starts_tried"]
-    assert len(tried) >= 2 and not any(t["converged"] for t in tried)
+    assert len(tried) == n_distinct and not any(t["converged"] for t in tried)
+    assert len({t["start"] for t in tried}) == len(tried)
     assert obj["fit"]["start"] == min(tried, key=lambda t: t["score"])["start"]
 
 

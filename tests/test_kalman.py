@@ -7,7 +7,8 @@ import jax.numpy as jnp
 
 from helixjax.compile_options import jit_fast_compile
 from helixjax.identify import FitConfig, design_excitation, prepare, simulate_log
-from helixjax.identify.kalman import KalmanConfig, ekf_predict_linear, ekf_update, kalman_nll, window_nll
+from helixjax.identify.kalman import (KalmanConfig, ekf_predict_linear, ekf_update, kalman_filter_terms, kalman_nll,
+                                      pem_cost, pem_normal_equations, window_nll)
 from helixjax.identify.loss import residuals
 from helixjax.model_file import model_from_mobility
 from helixjax.presets import preset
@@ -126,3 +127,65 @@ def test_window_filter_jit_equals_eager():
     with jax.disable_jit():
         eager = float(f(field))
     assert float(jit_fast_compile(f)(field)) == pytest.approx(eager, rel=1e-12)
+
+
+def test_frozen_gain_innovations_reproduce_the_filter_and_its_normal_equations(shm_problem):
+    """At the gains' own θ the frozen-gain predictor is the EKF (NLL identity); the prediction-error
+    normal equations' gradient Jᵀw is the derivative of V(θ) (central differences of V)."""
+    par, base, data, spec, th, _ = shm_problem
+    T = jnp.full(spec.n_windows, 1.0e12)  # process noise ~ tracking noise at the shm scale
+    nlls, gains = jit_fast_compile(lambda t: kalman_filter_terms(par, spec, t, data, base, T))(th)
+    V, g, H = jit_fast_compile(lambda t, gn: pem_normal_equations(par, spec, t, data, base, gn))(th, gains)
+    logdet = float(jnp.sum(jnp.log(jnp.diagonal(gains.L, axis1=-2, axis2=-1)) * data.mask.T[..., None]))
+    nv = float(jnp.sum(data.mask))
+    assert float(jnp.sum(nlls)) == pytest.approx(float(V) + logdet + 2.5 * nv * np.log(2 * np.pi), rel=1e-12)
+    assert np.all(np.linalg.eigvalsh(np.asarray(H)) > -1e-9 * np.abs(np.asarray(H)).max())  # JᵀJ is PSD
+    cost = jit_fast_compile(lambda t: pem_cost(par, spec, t, data, base, gains))
+    d = jnp.zeros(par.n).at[0].set(1.0).at[par.index("L_wz_wx")].set(0.5)
+    h = 1e-5
+    fd = (cost(th + h * d) - cost(th - h * d)) / (2 * h)
+    assert float(g @ d) == pytest.approx(float(fd), rel=1e-5)
+
+
+def test_kalman_fit_reduces_to_the_shooting_fit_when_diffusion_is_negligible():
+    """shm (cm scale): Brownian motion on and 5 % lost frames, but the thermal spread is ~1e-6 of
+    the tracking noise — the prediction-error fit must land on the shooting fit's estimate (well
+    inside its error bars) with the same error bars."""
+    from helixjax.identify import fit_logs
+    from helixjax.identify.kalman_fit import fit_kalman
+
+    p, info = preset("shm")
+    prog = design_excitation(p, B0_T=info.B0_T, duration_s=3.0, seed=0)
+    lg = simulate_log(p, prog, duration_s=3.0, rate_Hz=30.0, seed=4, lost_fraction=0.05, brownian=True)
+    init = model_from_mobility(np.asarray(p.mobility_ref) * 1.1, reference_viscosity_Pa_s=info.reference_viscosity_Pa_s,
+                               magnetic_moment_A_m2=info.magnetic_moment_A_m2, operating_frequency_Hz=2.3)
+    cfg = FitConfig(init=init, progress=False)
+    rs = fit_logs([lg], cfg)
+    rk = fit_kalman([lg], cfg, start=rs)
+    assert rk.quality["estimator"] == "kalman" and rk.quality["converged"], rk.quality
+    for n in ("C11", "C33", "D11"):
+        assert abs(rk.values[n] - rs.values[n]) < 0.5 * rs.std[n], (n, rk.values[n], rs.values[n], rs.std[n])
+        assert 0.6 < rk.std[n] / rs.std[n] < 1.6, (n, rk.std[n], rs.std[n])
+
+
+def test_first_update_sees_the_prior_in_noise_units():
+    """The first innovation covariance is S = H P₀ Hᵀ + I in noise units: with the tracked point at
+    O_G (ℓ = 0) the position block is 1 + (prior σ)² exactly, whatever σ_p is in metres (a
+    measurement Jacobian taken in metres per noise unit would make it ≈ 1: no state correction)."""
+    from helixjax.identify.kalman import window_filter
+
+    p, info = preset("shm")
+    M = jnp.asarray(np.asarray(p.mobility_ref))
+    J, sub = 2, 2
+    dt = 1.0 / 30.0 / sub
+    t = np.arange(2 * J * sub + 1) * 0.5 * dt
+    field = jnp.asarray(np.stack([np.zeros_like(t), info.B0_T * np.cos(4 * np.pi * t), info.B0_T * np.sin(4 * np.pi * t)]))
+    obs = jnp.zeros((5, J))
+    x0 = (jnp.zeros(3), quat_from_angles(0.0, 0.0, 0.0))
+    cfg = KalmanConfig(prior_pos_sigmas=7.0, prior_angle_sigmas=3.0)
+    for sig_p in (50e-6, 5e-7):
+        _, _, L = window_filter(M, 0.0135, 8e-4, 0.0, 293.0, field, obs, jnp.ones(J), x0, jnp.asarray([sig_p, 0.01745]),
+                                dt=dt, substeps=sub, cfg=cfg)
+        S0 = np.asarray(L[0] @ L[0].T)
+        np.testing.assert_allclose(np.diag(S0)[:3], 1.0 + 7.0**2, rtol=1e-9)
+        np.testing.assert_allclose(np.diag(S0)[3:], 1.0 + 3.0**2, rtol=1e-6)  # axis tilts (roll unseen)
