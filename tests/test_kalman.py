@@ -183,9 +183,10 @@ def test_first_update_sees_the_prior_in_noise_units():
     obs = jnp.zeros((5, J))
     x0 = (jnp.zeros(3), quat_from_angles(0.0, 0.0, 0.0))
     cfg = KalmanConfig(prior_pos_sigmas=7.0, prior_angle_sigmas=3.0)
+    f = jit_fast_compile(lambda sg: window_filter(M, 0.0135, 8e-4, 0.0, 293.0, field, obs, jnp.ones(J), x0, sg, dt=dt,
+                                                  substeps=sub, cfg=cfg)[2])  # (plain jax.jit: kalman docstring)
     for sig_p in (50e-6, 5e-7):
-        _, _, L = window_filter(M, 0.0135, 8e-4, 0.0, 293.0, field, obs, jnp.ones(J), x0, jnp.asarray([sig_p, 0.01745]),
-                                dt=dt, substeps=sub, cfg=cfg)
+        L = f(jnp.asarray([sig_p, 0.01745]))
         S0 = np.asarray(L[0] @ L[0].T)
         np.testing.assert_allclose(np.diag(S0)[:3], 1.0 + 7.0**2, rtol=1e-9)
         np.testing.assert_allclose(np.diag(S0)[3:], 1.0 + 3.0**2, rtol=1e-6)  # axis tilts (roll unseen)
