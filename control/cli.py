@@ -44,6 +44,11 @@ def register(sub) -> None:
     p.add_argument("--cameras", default=None, help="cameras.json (from `helixjax calibrate`) for --sensing camera")
     p.add_argument("--camera-rate-Hz", type=float, default=None,
                    help="camera frames (= controller updates) per second (default: the preset's, 25 Hz)")
+    p.add_argument("--predict-latency", type=float, default=None, metavar="FRACTION",
+                   help="steer on a predicted pose: the measurement (one camera latency old) carried forward by "
+                        "the last command over this fraction of the latency; 0 = the paper's loop (default: 0.75 "
+                        "for a swimmer whose camera is > 2× slower than the paper's in its own time, e.g. abf; "
+                        "else 0)")
     p.add_argument("--out", default="out/follow", help="output folder")
     p.set_defaults(func=_main)
 
@@ -58,7 +63,8 @@ def _main(args) -> int:
     s, _ = run_follow(args.path, args.preset, args.plant, args.open_loop, args.batch, args.seed, args.out,
                       args.synthesis, args.model, args.gains, args.duration_s, args.freq_Hz, on_path=args.on_path,
                       start_offset_m=args.start_offset_m, start_heading_rad=args.start_heading_rad,
-                      sensing=args.sensing, cameras=args.cameras, camera_rate_Hz=args.camera_rate_Hz)
+                      sensing=args.sensing, cameras=args.cameras, camera_rate_Hz=args.camera_rate_Hz,
+                      predict_latency=args.predict_latency)
     keys = [k for k in s if k.startswith("rms_") or k.startswith("measured_rms_d")] + [
         "swimmers_in_steady_part", "converged_fraction", "nan_swimmers", "wall_s"] + [
         k for k in ("brownian_floor_m", "rms_distance_over_brownian_floor") if k in s]

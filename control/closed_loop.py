@@ -38,7 +38,7 @@ from .synthesis import advance_phase, model_field, model_field_at, paper_field
 from helixjax.fields import field_at, rotation_basis
 
 __all__ = ["FollowConfig", "FollowParams", "FollowState", "make_follow_controller", "init_follow_state",
-           "follow_rollout", "true_errors", "point_errors", "centre_of_mobility_offset_m", "chosen_point_offset_m"]
+           "follow_rollout", "default_predict_latency", "true_errors", "point_errors", "centre_of_mobility_offset_m", "chosen_point_offset_m"]
 
 
 class FollowConfig(NamedTuple):
@@ -49,6 +49,12 @@ class FollowConfig(NamedTuple):
     smooth: bool = False  # smooth surrogates (tuning gradients); evaluation uses False
     smooth_sign_width: float = 0.1  # width of the tanh replacing sign in (31) when smooth
     coil_limits: bool = True
+    # steer on a predicted pose: the measurement (``sensor.latency_frames`` frames old) carried
+    # forward over this fraction of the latency by the previous command (heading rate, nominal
+    # speed) — a Smith-predictor step for the camera's latency; 0: the paper's loop (steer on the
+    # stale pose).  Below 1 because the heading rate achieved lags the one commanded (the full
+    # latency over-predicts; docs/micro.md)
+    predict_latency: float = 0.0
 
 
 class FollowParams(NamedTuple):
@@ -101,9 +107,22 @@ class FollowState(NamedTuple):
     frames: jnp.ndarray = 0  # camera frames seen
     pred_p_m: jnp.ndarray = 0.0  # (3,) dead-reckoned O_G for this frame (used when it is lost)
     pred_axis: jnp.ndarray = 0.0  # (3,) dead-reckoned axis x_B
+    last_cmd_rad_s: jnp.ndarray = 0.0  # (2,) the previous frame's (Ω_y, Ω_z) command (rad/s)
 
 
 DELTA_CORRECTION_MAX_RAD = 0.35
+# FollowConfig.predict_latency where the camera is slow in the swimmer's own time: measured on the
+# abf sinusoid (seed 0, batch 4, RMS distance): 0 → 0.553, 0.5 → 0.290, 0.75 → 0.274, 1 → 0.335,
+# 1.25 → 0.431 µm (line 0.176 → 0.157, helix 0.174 → 0.208 µm at 0.75)
+PREDICT_LATENCY_SLOW_CAMERA = 0.75
+
+
+def default_predict_latency(time_scale: float) -> float:
+    """The default :attr:`FollowConfig.predict_latency` of a swimmer of time scale σ_T
+    (helixjax.scale): ``PREDICT_LATENCY_SLOW_CAMERA`` when σ_T < 0.5 — a camera at the paper's
+    rate is then over 2× slower relative to the swimmer (abf: 4.2×) and its one-frame latency a
+    sizeable part of the loop's time constant —, else 0 (the paper's loop, unchanged)."""
+    return PREDICT_LATENCY_SLOW_CAMERA if float(time_scale) < 0.5 else 0.0
 ADAPT_GATE_M = 0.4e-3  # steadiness: |d̄_fast − d̄_slow| scale of the gate (m)
 ADAPT_FAR_M = 3e-3  # no update farther than this from the path (m)
 ADAPT_FAST_S, ADAPT_SLOW_S = 0.5, 2.0  # low-pass times of the distances (s)
@@ -116,7 +135,8 @@ def init_follow_state(state0: PlantState, s0_m=0.0, config: FollowConfig = Follo
     dt = state0.position_m.dtype
     return FollowState(init_sensor(state0, config.sensor), jnp.asarray(s0_m, dt), jnp.asarray(phase0_rad, dt),
                        jnp.zeros(2, dt), jnp.zeros(3, dt), jnp.zeros(3, dt), jnp.zeros(2, dt), jnp.zeros(2, dt),
-                       jnp.asarray(0, jnp.int32), jnp.asarray(state0.position_m, dt), body_axes(state0.quat)[0])
+                       jnp.asarray(0, jnp.int32), jnp.asarray(state0.position_m, dt), body_axes(state0.quat)[0],
+                       jnp.zeros(2, dt))
 
 
 def make_follow_controller(path, config: FollowConfig, frame_period_s: float, coils: HelmholtzCoils | None = None):
@@ -142,8 +162,17 @@ def make_follow_controller(path, config: FollowConfig, frame_period_s: float, co
         p_meas = jnp.where(meas.valid, meas.p_m, fs.pred_p_m)
         x_B = jnp.where(meas.valid, axis_from_angles(meas.theta_d_rad, meas.theta_i_rad), fs.pred_axis)
         meas = meas._replace(p_m=p_meas)
+        x_meas = x_B
+        if config.predict_latency > 0 and config.sensor.latency_frames > 0:
+            # the pose now: the measured one carried over the latency by the last command
+            tau = float(config.predict_latency) * config.sensor.latency_frames * Tf
+            x_d = disturbance_direction(x_B, fp.law.delta_theta_d_rad + fs.delta_correction_rad[0],
+                                        fp.law.delta_theta_i_rad + fs.delta_correction_rad[1])
+            p_meas = p_meas + tau * fp.speed_m_s * x_d
+            x_now = x_B + tau * jnp.cross(heading_angular_velocity(fs.last_cmd_rad_s[0], fs.last_cmd_rad_s[1], x_B), x_B)
+            x_B = x_now / jnp.linalg.norm(x_now)
         # the steering point p_c = O_G + ℓ x_B, offset by the steady-attitude correction (below)
-        p_ref = meas.p_m + fp.reference_offset_m * x_B + fs.lever_shift_world_m
+        p_ref = p_meas + fp.reference_offset_m * x_B + fs.lever_shift_world_m
         s = paths.project(path, p_ref, fs.s_m)
         frame = paths.frame_at(path, s)
         corr = fs.delta_correction_rad
@@ -191,13 +220,14 @@ def make_follow_controller(path, config: FollowConfig, frame_period_s: float, co
         raw = fp.lever_m * (x_B - axis_from_disturbance(frame.x_F, fp.law.delta_theta_d_rad, fp.law.delta_theta_i_rad))
         shift = shift_F + (Tf / (LEVER_FILTER_S * sT)) * jnp.min(gate) * (jnp.sum(F_axes * raw[None, :], axis=1) - shift_F)
         # predicted pose for the next frame (used if it is lost): ṗ = v x_d, ẋ_B = ω × x_B
-        w_world = heading_angular_velocity(Oy, Oz, x_B)
-        x_next = x_B + Tf * jnp.cross(w_world, x_B)
+        w_world = heading_angular_velocity(Oy, Oz, x_meas)
+        x_next = x_meas + Tf * jnp.cross(w_world, x_meas)
         pred_axis = x_next / jnp.linalg.norm(x_next)
-        pred_p = p_meas + Tf * fp.speed_m_s * disturbance_direction(x_B, law.delta_theta_d_rad, law.delta_theta_i_rad)
+        pred_p = meas.p_m + Tf * fp.speed_m_s * disturbance_direction(x_meas, law.delta_theta_d_rad,
+                                                                      law.delta_theta_i_rad)
         new = FollowState(sensor, s, advance_phase(fs.phase_rad, fp.freq_Hz, Tf), corr, shift, jnp.sum(F_axes * shift[:, None], axis=0),
-                          d_fast, d_slow, fs.frames + 1, pred_p, pred_axis)
-        log = dict(q_steering=jnp.stack(q), measured_position_m=meas.p_m, measured_axis=x_B, delta_correction_rad=corr, valid=meas.valid, Omega_y_cmd=Oy, Omega_z_cmd=Oz, law_weight=out.weight,
+                          d_fast, d_slow, fs.frames + 1, pred_p, pred_axis, jnp.stack([Oy, Oz]))
+        log = dict(q_steering=jnp.stack(q), measured_position_m=meas.p_m, measured_axis=x_meas, delta_correction_rad=corr, valid=meas.valid, Omega_y_cmd=Oy, Omega_z_cmd=Oz, law_weight=out.weight,
                    current_A=clog.current_A, voltage_V=clog.voltage_V, coil_saturated=clog.saturated,
                    coil_scale=clog.scale)
         return (new, fp), cmd, log

@@ -201,7 +201,8 @@ def summarize_errors(q, L_m, prefix="", end_margin_m=STEADY_END_MARGIN_M):
 def run_follow(path_name="line", preset="shm", plant="magnetic", open_loop=False, batch=4, seed=0, out="out/follow",
                synthesis="model", model_file=None, gains_file=None, duration_s=None, freq_Hz=None,
                plant_overrides=None, progress=True, write=True, plant_params_fn=None, on_path="tracked",
-               start_offset_m=None, start_heading_rad=None, sensing="gaussian", cameras=None, camera_rate_Hz=None):
+               start_offset_m=None, start_heading_rad=None, sensing="gaussian", cameras=None, camera_rate_Hz=None,
+               predict_latency=None):
     """Run the follow job; returns ``(summary, arrays)`` (see module docstring).
 
     ``plant_params_fn``: optional ``SwimmerParams -> SwimmerParams`` applied to the simulated
@@ -215,6 +216,11 @@ def run_follow(path_name="line", preset="shm", plant="magnetic", open_loop=False
     preset's ``camera_rate_Hz`` (25 Hz for shm and abf).
     ``sensing``: "gaussian" (control.sensing's noise) or "camera" (the swimmer seen through the
     calibrated cameras of ``cameras`` = cameras.json, helixjax.vision.camera_model).
+    ``predict_latency``: the fraction of the camera latency over which the measured pose is carried
+    forward by the last command before steering (:class:`.closed_loop.FollowConfig`); default
+    ``PREDICT_LATENCY_SLOW_CAMERA`` (0.75) for a swimmer whose time scale σ_T < 0.5 — its camera is
+    over 2× slower than the paper's relative to the swimmer (abf: 4.2×), where the one-frame latency
+    is a sizeable part of the loop's time — else 0 (the paper's loop).
     """
     import jax
     import jax.numpy as jnp
@@ -223,7 +229,7 @@ def run_follow(path_name="line", preset="shm", plant="magnetic", open_loop=False
     from helixjax import paths, presets
     from helixjax.rollout import RolloutConfig
 
-    from .closed_loop import FollowConfig
+    from .closed_loop import FollowConfig, default_predict_latency
 
     if sensing not in ("gaussian", "camera"):
         raise ValueError(f"--sensing must be 'gaussian' or 'camera'; got {sensing!r}")
@@ -238,6 +244,10 @@ def run_follow(path_name="line", preset="shm", plant="magnetic", open_loop=False
     if not (math.isfinite(fr) and fr > 0):
         raise ValueError(f"--camera-rate-Hz must be > 0; got {camera_rate_Hz!r}")
     sc = swimmer_scale(info)  # the paper's settings carried to this swimmer (helixjax.scale)
+    if predict_latency is None:
+        predict_latency = default_predict_latency(sc.time)
+    if not (isinstance(predict_latency, (int, float)) and 0.0 <= predict_latency <= 2.0):
+        raise ValueError(f"--predict-latency: a fraction of the camera latency in [0, 2]; got {predict_latency!r}")
     for nm, v, hi in (("--start-offset-m", start_offset_m, 0.05 * sc.length), ("--start-heading-rad", start_heading_rad, 3.0)):
         if v is not None and not (math.isfinite(v) and 0.0 <= v <= hi):
             raise ValueError(f"{nm} must be a finite number in [0, {hi:.3g}]; got {v!r}")
@@ -327,7 +337,7 @@ def run_follow(path_name="line", preset="shm", plant="magnetic", open_loop=False
 
             # camera noise at the swimmer's scale (50 µm at the paper's: microscope resolution for abf)
             sensor = SensorConfig(model=sensing, camera_rate_Hz=fr).scaled(sc.length)
-            fcfg = FollowConfig(synthesis=synthesis, sensor=sensor)
+            fcfg = FollowConfig(synthesis=synthesis, sensor=sensor, predict_latency=float(predict_latency))
             traj = _closed_loop_jit(params_b, state0, fp, steer, cfg, fcfg, key)
         traj.position_m.block_until_ready()
         P = np.asarray(traj.position_m)
@@ -348,6 +358,7 @@ def run_follow(path_name="line", preset="shm", plant="magnetic", open_loop=False
                "delta_theta_i_rad": di, "gains": {k: float(v) for k, v in zip(("kd1_per_m2", "kt1_per_m", "kd2_per_m2", "kt2_per_m"), fp.law[:4])},
                "lam_T_s_per_rad": float(fp.lam_T_s_per_rad), "model": model_file or f"preset {preset} (true)",
                "sensing": sensing if sensing == "gaussian" else f"camera ({cameras})",
+               "predict_latency": None if open_loop or plant == "kinematic" else float(predict_latency),
                "on_path": {"point": on_path, "description": describe_point(on), "offset_from_O_G_m": o,
                            "steering_point_offset_from_O_G_m": on.steering_offset_m, "lever_m": on.steering.lever_m,
                            "note": "the Table 2 measures below are those of this point on the reference path; "

@@ -94,4 +94,6 @@ def describe_point(on: OnPath):
 
 def _fmt_length(x_m: float) -> str:
     """Signed length in mm or µm, whichever reads naturally (the micro swimmer's are µm)."""
-    return f"{x_m * 1e3:+.2f} mm" if abs(x_m) >= 1e-4 or x_m == 0.0 else f"{x_m * 1e6:+.2f} µm"
+    if x_m == 0.0:
+        return "0"
+    return f"{x_m * 1e3:+.2f} mm" if abs(x_m) >= 1e-4 else f"{x_m * 1e6:+.2f} µm"

@@ -140,6 +140,7 @@ class TuneSettings(NamedTuple):
     validate_horizon_s: float = 20.0  # true-controller evaluation horizon (random search, validation, held-out)
     dt_scale: float = 4.0  # dt_s = None: dt_scale × preset recommended step (as follow: CLOSED_LOOP_DT_SCALE)
     length_unit_m: float = 1e-3  # the objective's distance unit: the paper's mm (× σ_L for another swimmer)
+    predict_latency: float | None = None  # FollowConfig.predict_latency; None: follow's default for the swimmer
 
 
 DEFAULTS = TuneSettings()
@@ -458,7 +459,7 @@ class Tuner:
 
         from helixjax.rollout import RolloutConfig
 
-        from .closed_loop import FollowConfig
+        from .closed_loop import FollowConfig, default_predict_latency
 
         n_frames, substeps = check_settings(s, info)
         dt, _ = _dt(s, info)
@@ -475,9 +476,12 @@ class Tuner:
         self.rcfg_eval = RolloutConfig(dt_s=dt, substeps=substeps, n_frames=self.n_eval, brownian=bool(info.brownian))
         from .sensing import SensorConfig
 
+        from helixjax.scale import swimmer_scale
+
         sensor = SensorConfig().scaled(_length_scale(s))  # the camera noise at the swimmer's scale, as follow's
-        self.smooth_cfg = FollowConfig(synthesis=s.synthesis, smooth=True, sensor=sensor)
-        self.true_cfg = FollowConfig(synthesis=s.synthesis, smooth=False, sensor=sensor)
+        pl = default_predict_latency(swimmer_scale(info).time) if s.predict_latency is None else float(s.predict_latency)
+        self.smooth_cfg = FollowConfig(synthesis=s.synthesis, smooth=True, sensor=sensor, predict_latency=pl)
+        self.true_cfg = FollowConfig(synthesis=s.synthesis, smooth=False, sensor=sensor, predict_latency=pl)
         self.climb = climb_bound(path, fp0, s)
         self._loss = jax.jit(self._loss_fn)
         from helixjax.compile_options import fast_compile_options

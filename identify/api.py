@@ -435,6 +435,8 @@ def fit_logs(logs, config: FitConfig = FitConfig()) -> FitResult:
                   best["verdict"])
     starts_report = [dict(start=r["label"], converged=bool(r["verdict"].converged), score=r["score"],
                           iterations=r["iters"]) for r in tried]
+    # the start the kept fit's θ is relative to (the Kalman fit re-builds its problem there)
+    res.diagnostics["start"] = dict(start=best["start"], ell0_m=float(ell0))
     res.quality.update(iterations=sum(r["iters"] for r in tried), adam_steps=int(config.n_adam),
                        wall_time_s=time.perf_counter() - t_wall, start=best["label"], starts_tried=starts_report)
     res.model.fit.update(iterations=res.quality["iterations"], wall_time_s=res.quality["wall_time_s"],

@@ -11,7 +11,6 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import os
 import sys
 import warnings
 from pathlib import Path
@@ -152,6 +151,7 @@ def run_identify(args) -> int:
         logs = [read_log(lg) for lg in args.logs]
         res = fit_logs(logs, cfg)
         if args.estimator != "shooting":
+            from .kalman import NonUniformFramesError
             from .kalman_fit import choose_estimator, fit_kalman
 
             use, ratio = choose_estimator(res, logs, cfg) if args.estimator == "auto" else ("kalman", None)
@@ -166,8 +166,8 @@ def run_identify(args) -> int:
             if use == "kalman":
                 try:
                     res = fit_kalman(logs, cfg, start=res, fit_temperature=args.fit_temperature)
-                except ValueError as e:
-                    if args.estimator != "auto" or "uniform camera rate" not in str(e):
+                except NonUniformFramesError as e:
+                    if args.estimator != "auto":
                         raise
                     print(f"estimator auto: {e} — kept the shooting fit", file=sys.stderr)
     write_model(out, res.model)

@@ -62,7 +62,7 @@ from .windows import WindowData, WindowSpec
 
 __all__ = ["KalmanConfig", "Gains", "ekf_update", "ekf_predict_linear", "window_filter", "window_nll",
            "window_innovations", "kalman_filter_terms", "kalman_nll", "kalman_nll_terms", "kalman_innovations",
-           "pem_normal_equations", "pem_cost", "PEM_FD_STEP", "check_uniform", "INTEGRATOR", "LOG_2PI"]
+           "pem_normal_equations", "pem_cost", "PEM_FD_STEP", "check_uniform", "NonUniformFramesError", "INTEGRATOR", "LOG_2PI"]
 
 INTEGRATOR = "qrk4"  # the identifier's integrator (identify/loss.py)
 LOG_2PI = float(np.log(2.0 * np.pi))
@@ -262,14 +262,19 @@ def window_innovations(M_mu, moment_A_m2, weight_N, ell_m, field, obs, mask, x0,
     return w
 
 
+class NonUniformFramesError(ValueError):
+    """The log's observations are not on one uniform frame grid (jittered camera times): the
+    filter cannot update there; the shooting fit can (``--estimator auto`` falls back to it)."""
+
+
 def check_uniform(data: WindowData):
-    """ValueError unless every observation sits on an output frame (a uniform camera, the
+    """:class:`NonUniformFramesError` unless every observation sits on an output frame (a uniform camera, the
     layout the filter updates at): idx0 = frame index and zero interpolation weight."""
     idx0, w, mask = np.asarray(data.idx0), np.asarray(data.w), np.asarray(data.mask)
     J = idx0.shape[0]
     ok = (np.abs(w) < 1e-6) & (idx0 == np.arange(J)[:, None])
     if not np.all(ok | (mask == 0)):
-        raise ValueError("--estimator kalman needs a uniform camera rate (observations on the frame grid of the "
+        raise NonUniformFramesError("--estimator kalman needs a uniform camera rate (observations on the frame grid of the "
                          "log's median period); use --estimator shooting for jittered frame times")
 
 
@@ -285,10 +290,6 @@ def _window_params(par, spec: WindowSpec, theta, data: WindowData, base, tempera
     return M_mu, data.moment * fm, data.weight * fw, ell, T, (x0.position_m.T, x0.quat.T)
 
 
-def _batched(f, in_axes):
-    return jax.vmap(f, in_axes=in_axes)
-
-
 def kalman_filter_terms(par, spec: WindowSpec, theta, data: WindowData, base, temperature_K, log_T_factor=0.0,
                         cfg: KalmanConfig = KalmanConfig()):
     """Every window's EKF (all logs stacked on N; vmapped): per-frame NLL (N, J) and the
@@ -297,7 +298,7 @@ def kalman_filter_terms(par, spec: WindowSpec, theta, data: WindowData, base, te
     obs = jnp.concatenate([data.obs_pos, data.obs_ang])  # (5, J, N)
     f = lambda M, m, w, t, fld, ob, mk, p0, q0: window_filter(  # noqa: E731
         M, m, w, ell, t, fld, ob, mk, (p0, q0), data.sigma, dt=spec.dt_s, substeps=spec.substeps, cfg=cfg)
-    nlls, K, L = _batched(f, (0, 0, 0, 0, 2, 2, 1, 0, 0))(M_mu, mom, W, T, data.field, obs, data.mask, *x0)
+    nlls, K, L = jax.vmap(f, in_axes=(0, 0, 0, 0, 2, 2, 1, 0, 0))(M_mu, mom, W, T, data.field, obs, data.mask, *x0)
     return nlls, Gains(K, L)
 
 
@@ -327,7 +328,7 @@ def kalman_innovations(par, spec: WindowSpec, theta, data: WindowData, base, gai
     obs = jnp.concatenate([data.obs_pos, data.obs_ang])
     f = lambda M, m, w, fld, ob, mk, p0, q0, K, L: window_innovations(  # noqa: E731
         M, m, w, ell, fld, ob, mk, (p0, q0), data.sigma, K, L, dt=spec.dt_s, substeps=spec.substeps, cfg=cfg)
-    return _batched(f, (0, 0, 0, 2, 2, 1, 0, 0, 0, 0))(M_mu, mom, W, data.field, obs, data.mask, *x0, gains.K, gains.L)
+    return jax.vmap(f, in_axes=(0, 0, 0, 2, 2, 1, 0, 0, 0, 0))(M_mu, mom, W, data.field, obs, data.mask, *x0, gains.K, gains.L)
 
 
 PEM_FD_STEP = 1e-5  # central-difference step in θ (O(1) scaled coordinates), as the shooting fit's

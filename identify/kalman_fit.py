@@ -3,18 +3,18 @@
 ``fit_kalman(logs, config)``:
 
 1. the multiple-shooting fit (:func:`.api.fit_logs`, from the default data-driven start or
-   ``config.init``) gives the starting model — the shooting estimate is consistent (the
-   Brownian kicks have zero mean), only its error bars are not;
+   ``config.init``) gives the starting point — the shooting estimate is consistent (the
+   Brownian kicks have zero mean), only its error bars are not; the Kalman problem is built at
+   the same start model (its ``diagnostics['start']``), θ the shooting θ;
 2. the EKF of :mod:`.kalman` (windows of ``config.window_s``, tracking noise σ_p, σ_θ from
    meta.json or the options — not re-estimated from residuals: the filter separates them from
    the diffusion —, the temperature from meta.json ``temperature_K``, else 293.15 K) runs at θ
-   (the same parametrisation, :mod:`.parametrization`, re-based at the shooting estimate so
-   θ = 0 is it) and its gains K_k and innovation factors L_k (S_k = L_k L_kᵀ) are frozen;
+   (the same parametrisation, :mod:`.parametrization`) and its gains K_k and innovation factors L_k (S_k = L_k L_kᵀ) are frozen;
 3. Levenberg–Marquardt on the prediction-error cost V(θ) = ½ Σ_k |L_k⁻¹ e_k(θ)|², e_k the
    innovations of the frozen-gain predictor (:func:`.kalman.kalman_innovations`; Jacobian by
    central differences, :func:`.kalman.pem_normal_equations`), plus a weak prior
-   ½|θ − θ₀|²/σ₀² (σ₀ = ``PRIOR_SIGMA`` = 1: one e-fold of each scale, θ₀ the shooting
-   estimate) that bounds the steps along combinations the log does not determine (the abf
+   ½|θ − θ₀|²/σ₀² (σ₀ = ``PRIOR_SIGMA`` = 1: one e-fold of each scale, θ₀ the point the
+   steps start from: the shooting estimate after step 4) that bounds the steps along combinations the log does not determine (the abf
    translation block: undamped Gauss–Newton steps of 10–100 there stalled the fit at the trust
    bound); a step (λ raised until |Δθ|∞ ≤ ``config.max_step``) is taken when the filter NLL,
    the gains recomputed at the trial point, decreases — the gains are re-frozen at every
@@ -27,14 +27,18 @@
    dependence on θ — and needs no derivative of the filter's covariance recursion (the
    Hessian of the full filter NLL is third-order autodiff through the step's Jacobian: its
    compile did not finish in 12 minutes; these programs compile in seconds);
-4. under Brownian motion (temperature > 0), the coordinates the drift leaves undetermined
-   (prediction-error SE > ``WEAK_SE`` = 0.3: on abf the translation block A, the ω_y couplings
-   and the tracked offset) are fitted by the filter NLL itself (:func:`_diffusion_block`:
-   L-BFGS-B, central-difference gradients batched in one filter call, on ≤ 8 windows), C22 —
-   never driven, m × B ⊥ m — is profiled the same way (:func:`_profile_c22`), and step 3 runs
-   again from there.  Through the fluctuation–dissipation theorem these set the process noise
-   Q = 2 k_B T M dt; left at the shooting fit's values (4–60× off on abf) the filter expected
-   3.6× the angle variance it saw and C33 came out 8–18 % high;
+4. before step 3, under Brownian motion (temperature > 0 and a thermal spread over a window ≥ 0.1×
+   the tracking noise), the coordinates the drift leaves undetermined (prediction-error SE at the
+   shooting estimate > ``WEAK_SE`` = 0.3, and always the translation block A and the ω_y row,
+   :func:`_structurally_weak`) are put back at the shooting fit's *start model* (the data-driven start:
+   C22 = C33, A from sedimentation) and then fitted by the filter NLL itself
+   (:func:`_diffusion_block`: L-BFGS-B, forward-difference gradients batched in one filter call,
+   on ≤ 8 windows), C22 — never driven, m × B ⊥ m — is profiled the same way
+   (:func:`_profile_c22`), and the problem is re-based there (:func:`_diffusion_stage`).
+   Through the fluctuation–dissipation theorem these set the process noise Q = 2 k_B T M dt;
+   left where the shooting iterations wandered (on abf A11 ×0.05–4, C22 ×50–100) the filter
+   expected several times the angle variance it saw, followed the measurements, and the headline
+   values lost their information (C33 +20–29 % on 10 s logs from the truth);
 5. standard errors: Σ_θ = (JᵀJ)⁻¹ of the whitened innovations at θ̂ (the asymptotic
    covariance of the prediction-error estimate with white innovations of covariance S_k,
    s² = 1: the residuals are whitened by the filter's own S_k, which carries the process noise),
@@ -70,7 +74,7 @@ from .kalman import KalmanConfig, check_uniform, kalman_filter_terms, pem_cost, 
 from .parametrization import base_model, mobility_from_theta, tracked_offset_m
 from .uncertainty import correlation, identifiability_warnings, theta_covariance
 
-__all__ = ["fit_kalman", "fit_kalman_batch", "gauss_newton_decrement", "log_temperatures", "diffusion_ratio", "choose_estimator", "DEFAULT_TEMPERATURE_K"]
+__all__ = ["fit_kalman", "fit_kalman_batch", "with_window_poses", "gauss_newton_decrement", "log_temperatures", "diffusion_ratio", "choose_estimator", "DEFAULT_TEMPERATURE_K"]
 
 DEFAULT_TEMPERATURE_K = 293.15
 
@@ -119,8 +123,10 @@ PRIOR_SIGMA = 1.0  # weak prior on θ around the shooting estimate (scaled coord
 
 
 def _programs(par, spec, kcfg):
-    """Compiled, batched (leading axis B on θ, data, T, log-T factor, gains) programs:
-    filter (NLL (B,), gains), frozen-gain normal equations (V, g, H) and frozen-gain cost V."""
+    """Compiled, batched (leading axis B on θ, data, base model, T, log-T factor, gains) programs:
+    filter (NLL (B,), gains), frozen-gain normal equations (V, g, H) and frozen-gain cost V.
+    The base model is per log (each log's fit may re-base, :func:`_diffusion_stage`); a shared
+    one is repeated with :func:`_repeat`."""
     key = (par, spec, kcfg)
     if key not in _PROGRAMS:
         def filt(th, data, base, T, ltf):
@@ -129,10 +135,24 @@ def _programs(par, spec, kcfg):
 
         normal = lambda th, data, base, g: pem_normal_equations(par, spec, th, data, base, g, kcfg)  # noqa: E731
         cost = lambda th, data, base, g: pem_cost(par, spec, th, data, base, g, kcfg)  # noqa: E731
-        _PROGRAMS[key] = (jit_fast_compile(jax.vmap(filt, in_axes=(0, 0, None, 0, 0))),
-                          jit_fast_compile(jax.vmap(normal, in_axes=(0, 0, None, 0))),
-                          jit_fast_compile(jax.vmap(cost, in_axes=(0, 0, None, 0))))
+        _PROGRAMS[key] = (jit_fast_compile(jax.vmap(filt)), jit_fast_compile(jax.vmap(normal)),
+                          jit_fast_compile(jax.vmap(cost)))
     return _PROGRAMS[key]
+
+
+def _repeat(tree, B):
+    """``tree`` (a pytree with a leading batch axis of 1) repeated to a batch of B."""
+    return jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (B,) + jnp.shape(x)[1:]), tree)
+
+
+def _one(base):
+    """A single :class:`.parametrization.BaseModel` with a leading batch axis of 1."""
+    return jax.tree_util.tree_map(lambda x: jnp.asarray(x)[None], base)
+
+
+def _index(tree, b):
+    """Entry ``b`` of a batched pytree, keeping a batch axis of 1."""
+    return jax.tree_util.tree_map(lambda x: x[b:b + 1], tree)
 
 
 def _damped_step(H, g, lam, max_step):
@@ -213,6 +233,14 @@ def _pem_lm(progs, th, datas, base, T, ltf, *, max_iter, max_step, tol, bar=None
     return th, nll - prior(th), gains, (V, g, H), it, list(reason)
 
 
+def with_window_poses(data, pose):
+    """``data`` with each window's reference pose (p_ref, ang_ref, roll_ref — the filters' prior
+    centres) replaced by ``pose``'s ``point_m``, ``angles_rad``, ``roll_rad`` (same shapes)."""
+    dtype = data.p_ref.dtype
+    return data._replace(p_ref=jnp.asarray(pose["point_m"], dtype), ang_ref=jnp.asarray(pose["angles_rad"], dtype),
+                         roll_ref=jnp.asarray(pose["roll_rad"], dtype))
+
+
 def start_at_fitted_pose(data, spec, start):
     """Centre each window's filter prior on the shooting fit's fitted start (its
     ``diagnostics['initial_pose']``) instead of the windows' observation-based reference, when the
@@ -227,9 +255,7 @@ def start_at_fitted_pose(data, spec, start):
     if pose is None or tuple(pose["t_start_s"]) != tuple(spec.t_start_s) or \
             tuple(pose["log_index"]) != tuple(spec.log_index):
         return data
-    dtype = data.p_ref.dtype
-    return data._replace(p_ref=jnp.asarray(pose["point_m"], dtype), ang_ref=jnp.asarray(pose["angles_rad"], dtype),
-                         roll_ref=jnp.asarray(pose["roll_rad"], dtype))
+    return with_window_poses(data, pose)
 
 
 C22_INDEX = 4  # ω_y: rotation about the magnet axis y_B (never driven: m × B ⊥ m)
@@ -263,7 +289,7 @@ def _profile_c22(filt, M0, mu_ref, ell, ell_scale, d1, T1, n, bounds_factor=100.
         return M
 
     def nll(lx):
-        base = base_model(with_c22(math.exp(lx)), mu_ref, ell, ell_scale)
+        base = _one(base_model(with_c22(math.exp(lx)), mu_ref, ell, ell_scale))
         return float(np.asarray(filt(jnp.zeros((1, n)), d1, base, T1, jnp.zeros(1))[0])[0])
 
     r = minimize_scalar(nll, bounds=(math.log(lo), math.log(hi)), method="bounded", options=dict(xatol=1e-2))
@@ -288,13 +314,27 @@ def _window_subset(spec, d1, T1, k):
     return spec_s, type(d1)(**sub), T1[:, idx]
 
 
-WEAK_SE = 0.3  # θ coordinates with a drift-only (prediction-error) SE above this are fitted by the NLL
+def _structurally_weak(name):
+    """θ coordinates (:mod:`.parametrization` names) of the parts of M a rotating-field drive
+    barely excites, whatever their prediction-error SE says: the translation block A (entries
+    ``L_vi_vj``, ``logL_vi``; driven by the net weight alone) and the ω_y row (``L_wy_*``: rotation
+    about the magnet axis, seen only through the spin-rate wobble a camera slower than the spin
+    does not resolve).  Left at the shooting values they feed the process noise through the
+    positive-definiteness bound on C22 (on the 60 s abf excite log A11 −97 % and C12 ×20 held C22
+    at ≥ 47× the truth, and C33 came out +8.4 %, 2.8 SE; reset and fitted by the NLL: filter
+    NLL −377, C33 +2.1 %, 1.5 SE)."""
+    parts = name.split("_")[1:]
+    return bool(parts) and (all(p.startswith("v") for p in parts) or parts[0] == "wy")
+
+
+WEAK_SE = 0.3  # θ coordinates with a drift-only (prediction-error) SE above this are fitted by the NLL (and those of _structurally_weak)
 
 
 def _diffusion_block(filt, th, weak, d1, base, T1, ltf, *, h=1e-4, max_iter=12, half_width=3.0):
     """Minimise the filter NLL (+ the weak prior about the current point) over the θ coordinates
-    ``weak`` (those the drift leaves undetermined), the others held: L-BFGS-B with central-difference
-    gradients, all 2k + 1 points of a gradient in one batched filter call.
+    ``weak`` (those the drift leaves undetermined), the others held: L-BFGS-B with forward-difference
+    gradients (step ``h``; error ~h × the NLL's curvature, ≪ the gradients of these few iterations),
+    all k + 1 points of a gradient in one batched filter call (central differences cost 2k + 1).
 
     The prediction-error steps cannot move these: with the gains frozen, a coordinate that does not
     change the drift has no Gauss–Newton direction — but through the fluctuation–dissipation
@@ -309,21 +349,21 @@ def _diffusion_block(filt, th, weak, d1, base, T1, ltf, *, h=1e-4, max_iter=12, 
     if k == 0:
         return th, 0
     center = np.array(th[0], dtype=float)
-    P = 2 * k + 1
-    dP = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (P,) + x.shape[1:]), d1)
+    P = k + 1
+    dP, bP = _repeat(d1, P), _repeat(base, P)
     TP = jnp.broadcast_to(T1, (P,) + T1.shape[1:])
     lP = jnp.broadcast_to(jnp.asarray(ltf), (P,))
-    E = np.concatenate([np.zeros((1, k)), h * np.eye(k), -h * np.eye(k)])
+    E = np.concatenate([np.zeros((1, k)), h * np.eye(k)])
     wp = 1.0 / PRIOR_SIGMA**2
     count = [0]
 
     def fg(u):
         pts = np.repeat(center[None], P, axis=0)
         pts[:, weak] = u[None] + E
-        v = np.asarray(filt(jnp.asarray(pts), dP, base, TP, lP)[0])
+        v = np.asarray(filt(jnp.asarray(pts), dP, bP, TP, lP)[0])
         count[0] += 1
         du = u - center[weak]
-        return float(v[0] + 0.5 * wp * du @ du), (v[1:k + 1] - v[k + 1:]) / (2 * h) + wp * du
+        return float(v[0] + 0.5 * wp * du @ du), (v[1:] - v[0]) / h + wp * du
 
     u0 = center[weak]
     r = minimize(fg, u0, jac=True, method="L-BFGS-B", bounds=[(a - half_width, a + half_width) for a in u0],
@@ -331,6 +371,32 @@ def _diffusion_block(filt, th, weak, d1, base, T1, ltf, *, h=1e-4, max_iter=12, 
     out = center.copy()
     out[weak] = r.x
     return out[None], count[0]
+
+
+def _diffusion_stage(par, spec, kcfg, filt, th, H, d1, base1, T1):
+    """Step 4 of the module docstring for one log (batch axis 1 on ``th``, ``d1``, ``base1``, ``T1``;
+    ``H`` its prediction-error information at ``th``; θ = 0 is the start model): the coordinates
+    with SE > ``WEAK_SE`` and those of :func:`_structurally_weak` reset to the start and fitted by
+    the filter NLL (:func:`_diffusion_block`),
+    then C22 (:func:`_profile_c22`).  Returns (θ, base) re-based there —
+    the mobility and tracked offset moved into the base, θ = 0 except the freed knowns — and a
+    summary for the fit's quality record."""
+    se = np.sqrt(np.clip(np.diag(np.linalg.pinv(0.5 * (H + H.T), rcond=1e-12)), 0.0, None))
+    weak = (se > WEAK_SE) | np.array([_structurally_weak(nm) for nm in par.names])
+    # back to the start model's values first: the shooting iterations leave these wherever they
+    # wandered (on abf A11 ×0.05–4, C22 ×50–100 through the PD bound of the wandering ω_y–v
+    # couplings), and the filter's process noise Q ∝ M takes them at their word
+    th = np.where(weak[None], 0.0, th)
+    spec_d, d_d, T_d = _window_subset(spec, d1, T1, DIFFUSION_WINDOWS)
+    th, n_eval = _diffusion_block(_programs(par, spec_d, kcfg)[0], th, weak, d_d, base1, T_d, 0.0)
+    base = jax.tree_util.tree_map(lambda x: x[0], base1)
+    mu_ref, ell_scale = float(base.reference_viscosity_Pa_s), float(base.ell_scale_m)
+    M1 = np.asarray(mobility_from_theta(par, jnp.asarray(th[0]), base))
+    ell = float(np.asarray(tracked_offset_m(par, jnp.asarray(th[0]), base)))
+    M1, c22_info = _profile_c22(filt, 0.5 * (M1 + M1.T), mu_ref, ell, ell_scale, d1, T1, par.n)
+    keep = np.array([nm.startswith("log_") for nm in par.names])  # freed knowns: not part of the base
+    return np.where(keep, th, 0.0), _one(base_model(M1, mu_ref, ell, ell_scale)), \
+        dict(coordinates=[par.names[i] for i in np.flatnonzero(weak)], filter_calls=n_eval, c22_profile=c22_info)
 
 
 def _profile_temperature(filt, th, datas, base, T, bounds=(-3.0, 3.0), h=0.02):
@@ -347,6 +413,34 @@ def _profile_temperature(filt, th, datas, base, T, bounds=(-3.0, 3.0), h=0.02):
     return x, (1.0 / math.sqrt(c) if c > 0 else float("nan"))
 
 
+def _kalman_core(par, spec, kcfg, th, datas, bases, T, ltf, *, diffusion, kw):
+    """Steps 2–4 of the module docstring for a batch of B logs (θ relative to each log's base,
+    θ = 0 its start model): under ``diffusion``, the prediction-error information at the starting
+    θ names each log's drift-undetermined coordinates and :func:`_diffusion_stage` sets them
+    (and C22) by the filter NLL, re-basing there; then :func:`_pem_lm`.
+
+    Returns (θ, NLL, gains, (V, g, H), iterations, stop reasons, bases, NLL at the start,
+    per-log diffusion summaries or None)."""
+    progs = _programs(par, spec, kcfg)
+    filt, normal = progs[0], progs[1]
+    B = th.shape[0]
+    nll0, gains = filt(jnp.asarray(th), datas, bases, T, ltf)
+    nll0 = np.array(nll0)
+    infos = None
+    if diffusion:
+        H = np.asarray(normal(jnp.asarray(th), datas, bases, gains)[2])
+        out = [_diffusion_stage(par, spec, kcfg, filt, th[b:b + 1], H[b], _index(datas, b), _index(bases, b),
+                                T[b:b + 1]) for b in range(B)]
+        th = np.concatenate([o[0] for o in out])
+        bases = jax.tree_util.tree_map(lambda *a: jnp.concatenate(a), *[o[1] for o in out])
+        infos = [o[2] for o in out]
+    th, nll, gains, neq, iters, reasons = _pem_lm(progs, th, datas, bases, T, ltf, **kw)
+    if infos is not None:
+        for b, info in enumerate(infos):
+            info.update(nll_before=float(nll0[b]), nll_after=float(nll[b]))
+    return th, nll, gains, neq, iters, reasons, bases, nll0, infos
+
+
 def fit_kalman(logs, config: api.FitConfig = api.FitConfig(), *, start=None, fit_temperature=False,
                kalman_config: KalmanConfig = KalmanConfig(), max_iter=50, tol=1e-2) -> api.FitResult:
     """Kalman-filter maximum-likelihood fit (module docstring).  ``start`` — a shooting
@@ -355,13 +449,20 @@ def fit_kalman(logs, config: api.FitConfig = api.FitConfig(), *, start=None, fit
     if start is None:
         start = api.fit_logs(logs, config)
     logs, ell0, starts, sigma, stated, dt = api._setup(logs, config)
-    M0 = np.asarray(start.model.mobility, dtype=float)
-    mu_ref = float(start.model.reference_viscosity_Pa_s)
-    ell_fit = float(start.values.get("tracked_point_offset_m", ell0))
-    k = float(np.linalg.solve(M0[3:, 3:], M0[:3, 3:].T).T[0, 0])
-    st = api.Start(M0, mu_ref, "shooting fit", max(abs(2 * math.pi * k), 1e-9))
     sig = tuple(s if s is not None else d for s, d in zip(stated, sigma))
-    par, base, data, spec, th0, _, knowns = api.problem_for(logs, config, st, ell_fit, sig, dt)
+    kept = (start.diagnostics or {}).get("start")
+    if kept is not None:  # the shooting fit's own problem: θ relative to its start model
+        st, ell_fit = kept["start"], kept["ell0_m"]
+        th0 = np.asarray(start.theta, dtype=float)[None]
+    else:  # a result without its start (built elsewhere): re-based at its estimate
+        M0 = np.asarray(start.model.mobility, dtype=float)
+        k = float(np.linalg.solve(M0[3:, 3:], M0[:3, 3:].T).T[0, 0])
+        st = api.Start(M0, float(start.model.reference_viscosity_Pa_s), "shooting fit", max(abs(2 * math.pi * k), 1e-9))
+        ell_fit = float(start.values.get("tracked_point_offset_m", ell0))
+        th0 = None
+    par, base, data, spec, _, _, knowns = api.problem_for(logs, config, st, ell_fit, sig, dt)
+    if th0 is None or th0.shape[1] != par.n:
+        th0 = np.zeros((1, par.n))
     check_uniform(data)
     data = start_at_fitted_pose(data, spec, start)
     temps = np.asarray(log_temperatures(logs))
@@ -374,37 +475,25 @@ def fit_kalman(logs, config: api.FitConfig = api.FitConfig(), *, start=None, fit
         from tqdm.auto import tqdm
         bar = tqdm(total=max_iter * (2 if fit_temperature else 1), leave=False,
                    desc="identify (Kalman filter, prediction-error Gauss–Newton)")
-    th0 = np.zeros((1, par.n))
-    nll0 = float(np.asarray(progs[0](jnp.asarray(th0), d1, base, T1, jnp.zeros(1))[0])[0])
     ltf, ltf_std = 0.0, float("nan")
     kw = dict(max_iter=max_iter, max_step=float(config.max_step), tol=tol, bar=bar)
-    th, nll, gains, (V, g, H), iters, reasons = _pem_lm(progs, th0, d1, base, T1, jnp.zeros(1), **kw)
-    diffusion = None
-    spread = max(diffusion_ratio(M0, mu_ref, lg, config.window_s, sig) for lg in logs)
-    if np.all(temps > 0) and spread >= DIFFUSION_MIN_RATIO:  # what the drift leaves open, the diffusion may set
-        se = np.sqrt(np.clip(np.diag(np.linalg.pinv(0.5 * (H[0] + H[0].T), rcond=1e-12)), 0.0, None))
-        weak = se > WEAK_SE
-        nll_before = float(nll[0])
-        spec_d, d1_d, T1_d = _window_subset(spec, d1, T1, DIFFUSION_WINDOWS)
-        th, n_eval = _diffusion_block(_programs(par, spec_d, kalman_config)[0], th, weak, d1_d, base, T1_d, 0.0)
-        M1 = np.asarray(mobility_from_theta(par, jnp.asarray(th[0]), base))  # re-base there, then C22
-        M1, c22_info = _profile_c22(progs[0], 0.5 * (M1 + M1.T), mu_ref, ell_fit, st.ell_scale_m, d1, T1, par.n)
-        ell_fit = float(np.asarray(tracked_offset_m(par, jnp.asarray(th[0]), base)))
-        base = base_model(M1, mu_ref, ell_fit, st.ell_scale_m)
-        th, nll, gains, (V, g, H), it2, reasons = _pem_lm(progs, np.zeros((1, par.n)), d1, base, T1, jnp.zeros(1),
-                                                          **kw)
-        iters += it2
-        diffusion = dict(coordinates=[par.names[i] for i in np.flatnonzero(weak)], filter_calls=n_eval,
-                         nll_before=nll_before, nll_after=float(nll[0]), c22_profile=c22_info)
+    M_shoot = np.asarray(start.model.mobility, dtype=float)
+    spread = max(diffusion_ratio(M_shoot, float(start.model.reference_viscosity_Pa_s), lg, config.window_s, sig)
+                 for lg in logs)
+    use_diffusion = bool(np.all(temps > 0) and spread >= DIFFUSION_MIN_RATIO)  # the diffusion may set what the drift leaves open
+    th, nll, gains, (V, g, H), iters, reasons, base1, nll0, infos = _kalman_core(
+        par, spec, kalman_config, th0, d1, _one(base), T1, jnp.zeros(1), diffusion=use_diffusion, kw=kw)
+    nll0, diffusion = float(nll0[0]), (infos[0] if infos else None)
     if fit_temperature:
         if not np.all(temps > 0):
             raise ValueError("fit_temperature: the logs' temperature_K must be > 0 (it scales the process noise)")
-        ltf, ltf_std = _profile_temperature(progs[0], th, d1, base, T1)
-        th, nll, gains, (V, g, H), it2, reasons = _pem_lm(progs, th, d1, base, T1, jnp.full(1, ltf), **kw)
+        ltf, ltf_std = _profile_temperature(progs[0], th, d1, base1, T1)
+        th, nll, gains, (V, g, H), it2, reasons = _pem_lm(progs, th, d1, base1, T1, jnp.full(1, ltf), **kw)
         iters += it2
     if bar is not None:
         bar.close()
     reason = reasons[0]
+    base = jax.tree_util.tree_map(lambda x: x[0], base1)
     nll, g, H = float(nll[0]), g[0], 0.5 * (H[0] + H[0].T)
     cov, ident, ev = theta_covariance(H, 1.0)
     theta = th[0]
@@ -443,7 +532,8 @@ def fit_kalman(logs, config: api.FitConfig = api.FitConfig(), *, start=None, fit
     Mfit = np.asarray(mobility_from_theta(par, jnp.asarray(theta), base))
     Mfit = 0.5 * (Mfit + Mfit.T)
     model = model_from_mobility(
-        Mfit, reference_viscosity_Pa_s=mu_ref, magnetic_moment_A_m2=float(vals.get("magnetic_moment_A_m2", knowns[1])),
+        Mfit, reference_viscosity_Pa_s=float(base.reference_viscosity_Pa_s),
+        magnetic_moment_A_m2=float(vals.get("magnetic_moment_A_m2", knowns[1])),
         delta_theta_i_rad=vals.get("delta_theta_i_rad"), delta_theta_d_rad=vals.get("delta_theta_d_rad"),
         operating_frequency_Hz=f_op, std={n: std[n] for n in names}, fitted=names,
         fit=dict({k_: v_ for k_, v_ in quality.items() if k_ not in ("shooting_values", "shooting_std")},
@@ -460,33 +550,25 @@ def fit_kalman_batch(datas, par, spec, base, temperature_K, *, kalman_config: Ka
                      theta0=None, poses=None, diffusion=True, max_iter=50, max_step=0.5, tol=1e-2):
     """Fit a batch of logs of identical window layout (leading batch axis B on ``datas``' leaves)
     with the vmapped prediction-error programs of :func:`fit_kalman`; θ per log, temperature held
-    (``temperature_K`` (N,) per window, shared by the batch).  ``theta0``, ``poses`` — the shooting
-    batch's estimates and fitted window starts (``fit_windows_batch(..., return_poses=True)``):
-    start there and centre the filters' priors on those starts (:func:`start_at_fitted_pose`).
-    ``diffusion``: fit the drift-undetermined coordinates by the NLL per log (:func:`_diffusion_block`),
-    then the prediction-error steps again.
+    (``temperature_K`` (N,) per window, shared by the batch).  ``base`` — the shared starting
+    :class:`.parametrization.BaseModel`; ``theta0``, ``poses`` — the shooting batch's estimates and
+    fitted window starts (``fit_windows_batch(..., return_poses=True)``): start there and centre
+    the filters' priors on those starts (:func:`with_window_poses`).  ``diffusion``: under Brownian
+    motion, each log's drift-undetermined coordinates and C22 by its filter NLL
+    (:func:`_diffusion_stage`, as :func:`fit_kalman`), re-based there, then the prediction-error
+    steps again.
 
     Returns (θ (B, n), covariance of θ (B, n, n) — (JᵀJ)⁻¹ of the whitened innovations, NaN rows
-    for unidentified coordinates —, NLL (B,), stop reasons)."""
+    for unidentified coordinates —, NLL (B,), stop reasons, per-log base models (batched
+    BaseModel: θ[b] is relative to entry b))."""
     B = datas.mask.shape[0]
     th = np.zeros((B, par.n)) if theta0 is None else np.array(theta0, dtype=float)
     if poses is not None:
-        dtype = datas.p_ref.dtype
-        datas = datas._replace(p_ref=jnp.asarray(poses["point_m"], dtype), ang_ref=jnp.asarray(poses["angles_rad"], dtype),
-                               roll_ref=jnp.asarray(poses["roll_rad"], dtype))
+        datas = with_window_poses(datas, poses)
     T = jnp.broadcast_to(jnp.asarray(temperature_K), (B,) + jnp.shape(temperature_K))
-    progs = _programs(par, spec, kalman_config)
     kw = dict(max_iter=max_iter, max_step=max_step, tol=tol)
-    th, nll, _, (_, _, H), _, reasons = _pem_lm(progs, th, datas, base, T, jnp.zeros(B), **kw)
-    if diffusion and np.all(np.asarray(temperature_K) > 0):  # per log, as fit_kalman (C22 not profiled here)
-        spec_d = None
-        for b in range(B):
-            se = np.sqrt(np.clip(np.diag(np.linalg.pinv(0.5 * (H[b] + H[b].T), rcond=1e-12)), 0.0, None))
-            d_b = jax.tree_util.tree_map(lambda x: x[b:b + 1], datas)
-            spec_d, d_d, T_d = _window_subset(spec, d_b, T[b:b + 1], DIFFUSION_WINDOWS)
-            th_b, _ = _diffusion_block(_programs(par, spec_d, kalman_config)[0], th[b:b + 1], se > WEAK_SE, d_d, base,
-                                       T_d, 0.0)
-            th[b] = th_b[0]
-        th, nll, _, (_, _, H), _, reasons = _pem_lm(progs, th, datas, base, T, jnp.zeros(B), **kw)
+    th, nll, _, (_, _, H), _, reasons, bases, _, _ = _kalman_core(
+        par, spec, kalman_config, th, datas, _repeat(_one(base), B), T, jnp.zeros(B),
+        diffusion=bool(diffusion and np.all(np.asarray(temperature_K) > 0)), kw=kw)
     covs = np.stack([theta_covariance(0.5 * (H[b] + H[b].T), 1.0)[0] for b in range(B)])
-    return th, covs, nll, reasons
+    return th, covs, nll, reasons, bases

@@ -190,3 +190,29 @@ def test_first_update_sees_the_prior_in_noise_units():
         S0 = np.asarray(L[0] @ L[0].T)
         np.testing.assert_allclose(np.diag(S0)[:3], 1.0 + 7.0**2, rtol=1e-9)
         np.testing.assert_allclose(np.diag(S0)[3:], 1.0 + 3.0**2, rtol=1e-6)  # axis tilts (roll unseen)
+
+
+def test_kalman_batch_with_its_diffusion_stage_equals_the_loop_over_logs(shm_problem):
+    """fit_kalman_batch (vmapped programs, per-log damping, per-log re-basing by the diffusion
+    stage) on two logs = the same fit of each log alone; the per-log bases are the logs' own."""
+    from helixjax.identify.kalman_fit import fit_kalman_batch
+
+    par, base, data, spec, th, Z0 = shm_problem
+    p, info = preset("shm")
+    prog = design_excitation(p, B0_T=info.B0_T, duration_s=1.0, seed=0)
+    lg2 = simulate_log(p, prog, duration_s=1.0, rate_Hz=30.0, seed=2)
+    init = model_from_mobility(np.asarray(p.mobility_ref), reference_viscosity_Pa_s=info.reference_viscosity_Pa_s,
+                               magnetic_moment_A_m2=info.magnetic_moment_A_m2, operating_frequency_Hz=2.3)
+    data2, spec2 = prepare([lg2], FitConfig(window_s=0.5, progress=False, init=init))[3:5]
+    assert spec2 == spec
+    datas = jax.tree_util.tree_map(lambda *a: jnp.stack(a), data, data2)
+    T = jnp.full(spec.n_windows, 293.15)
+    kw = dict(diffusion=True, max_iter=8)
+    th_b, cov_b, nll_b, _, bases_b = fit_kalman_batch(datas, par, spec, base, T, **kw)
+    for b in range(2):
+        one = jax.tree_util.tree_map(lambda x: x[b:b + 1], datas)
+        th_1, cov_1, nll_1, _, bases_1 = fit_kalman_batch(one, par, spec, base, T, **kw)
+        np.testing.assert_allclose(th_b[b], th_1[0], rtol=1e-5, atol=1e-7)
+        np.testing.assert_allclose(nll_b[b], nll_1[0], rtol=1e-9)
+        np.testing.assert_allclose(np.asarray(bases_b.L0[b]), np.asarray(bases_1.L0[0]), rtol=1e-6, atol=1e-9)
+    assert not np.allclose(np.asarray(bases_b.L0[0]), np.asarray(bases_b.L0[1]))  # each log re-based on its own

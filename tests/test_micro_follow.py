@@ -44,6 +44,23 @@ def test_abf_follows_the_scaled_line_near_the_brownian_floor():
     assert 0.0 < s["brownian_floor_m"] < s["rms_distance_m"] <= 3.0 * s["brownian_floor_m"]
 
 
+def test_latency_predictor_brings_the_abf_sinusoid_towards_the_floor():
+    """The abf sinusoid at 25 Hz (its camera 4.2× slower than the paper's in the swimmer's time):
+    steering on the stale pose it stays ~7× the Brownian floor and never converges; with the
+    pose carried over the latency by the last command (abf's default) it converges and the RMS
+    halves.  Both runs share seed and noise; the line is not made worse (test above, default on)."""
+    from helixjax.control.closed_loop import default_predict_latency
+
+    _, info = presets.preset("abf")
+    assert default_predict_latency(swimmer_scale(info).time) > 0 and default_predict_latency(1.0) == 0.0
+    on, _ = run_follow("sinusoid", "abf", batch=2, seed=0, write=False, progress=False)
+    off, _ = run_follow("sinusoid", "abf", batch=2, seed=0, write=False, progress=False, predict_latency=0.0)
+    assert on["predict_latency"] > 0 and off["predict_latency"] == 0.0
+    assert on["nan_swimmers"] == 0 and on["converged_fraction"] == 1.0
+    assert on["rms_distance_m"] < 0.7 * off["rms_distance_m"]
+    assert on["rms_distance_m"] < 4.0 * on["brownian_floor_m"]
+
+
 def test_tune_settings_carry_to_the_swimmer():
     """The tuner's default offsets/horizons/unit scale with the swimmer; user-set values are kept;
     the paper's swimmer is unchanged."""
