@@ -56,9 +56,6 @@ def main():
     ap.add_argument("--windows", default="1,3")
     ap.add_argument("--preset", default="abf")
     ap.add_argument("--skip-default", action="store_true")
-    ap.add_argument("--start", choices=("truth", "data"), default="truth",
-                    help="coverage start: the preset's mobility, or the data-driven start (identify/initial.py) "
-                         "of an independent log of the same swimmer (seed 100) — no truth anywhere in the fit")
     ap.add_argument("--skip-cost", action="store_true")
     ap.add_argument("--reverse-gradient", action="store_true", help="also time the full NLL's reverse-mode gradient")
     args = ap.parse_args()
@@ -140,12 +137,6 @@ def main():
 
     # 3. coverage
     cov_out = []
-    if args.start == "data":
-        st0 = api._setup([lg0], FitConfig(progress=False))[2][0]
-        init = model_from_mobility(np.asarray(st0.mobility), reference_viscosity_Pa_s=st0.reference_viscosity_Pa_s,
-                                   magnetic_moment_A_m2=info.magnetic_moment_A_m2,
-                                   operating_frequency_Hz=info.operating_frequency_Hz)
-        out["coverage_start"] = st0.label
     for tf in (float(x) for x in args.t_factors.split(",") if args.seeds > 0):
         logs = [log(1000 + s, tf) for s in range(args.seeds)]
         for win in (float(x) for x in args.windows.split(",")):
@@ -155,7 +146,7 @@ def main():
             if any(pr[4] != spec for pr in probs):
                 raise SystemExit("coverage: the logs' window layouts differ (lost frames emptied a window)")
             datas = jax.tree_util.tree_map(lambda *a: jnp.stack(a), *[pr[3] for pr in probs])
-            row = dict(t_factor=tf, window_s=win, n=args.seeds, start=args.start)
+            row = dict(t_factor=tf, window_s=win, n=args.seeds)
             t0 = time.perf_counter()
             th_s, std_s, ident, Ss, poses = fit_windows_batch(datas, par, base, spec, jnp.asarray(th0), Z0, cfg,
                                                              return_poses=True)

@@ -116,6 +116,12 @@ DELTA_CORRECTION_MAX_RAD = 0.35
 # 1.25 → 0.431 µm (line 0.176 → 0.157, helix 0.174 → 0.208 µm at 0.75)
 PREDICT_LATENCY_SLOW_CAMERA = 0.75
 
+ADAPT_GATE_M = 0.4e-3  # steadiness: |d̄_fast − d̄_slow| scale of the gate (m)
+ADAPT_FAR_M = 3e-3  # no update farther than this from the path (m)
+ADAPT_FAST_S, ADAPT_SLOW_S = 0.5, 2.0  # low-pass times of the distances (s)
+ADAPT_WARMUP_S = 2.0  # no update in the first seconds (s)
+LEVER_FILTER_S = 3.0  # time constant of the steady-attitude correction of the steering point (s)
+
 
 def default_predict_latency(time_scale: float) -> float:
     """The default :attr:`FollowConfig.predict_latency` of a swimmer of time scale σ_T
@@ -123,11 +129,6 @@ def default_predict_latency(time_scale: float) -> float:
     rate is then over 2× slower relative to the swimmer (abf: 4.2×) and its one-frame latency a
     sizeable part of the loop's time constant —, else 0 (the paper's loop, unchanged)."""
     return PREDICT_LATENCY_SLOW_CAMERA if float(time_scale) < 0.5 else 0.0
-ADAPT_GATE_M = 0.4e-3  # steadiness: |d̄_fast − d̄_slow| scale of the gate (m)
-ADAPT_FAR_M = 3e-3  # no update farther than this from the path (m)
-ADAPT_FAST_S, ADAPT_SLOW_S = 0.5, 2.0  # low-pass times of the distances (s)
-ADAPT_WARMUP_S = 2.0  # no update in the first seconds (s)
-LEVER_FILTER_S = 3.0  # time constant of the steady-attitude correction of the steering point (s)
 
 
 def init_follow_state(state0: PlantState, s0_m=0.0, config: FollowConfig = FollowConfig(), phase0_rad=0.0) -> FollowState:
@@ -163,11 +164,13 @@ def make_follow_controller(path, config: FollowConfig, frame_period_s: float, co
         x_B = jnp.where(meas.valid, axis_from_angles(meas.theta_d_rad, meas.theta_i_rad), fs.pred_axis)
         meas = meas._replace(p_m=p_meas)
         x_meas = x_B
+        corr = fs.delta_correction_rad
+        law = fp.law._replace(delta_theta_d_rad=fp.law.delta_theta_d_rad + corr[0],
+                              delta_theta_i_rad=fp.law.delta_theta_i_rad + corr[1])
         if config.predict_latency > 0 and config.sensor.latency_frames > 0:
             # the pose now: the measured one carried over the latency by the last command
             tau = float(config.predict_latency) * config.sensor.latency_frames * Tf
-            x_d = disturbance_direction(x_B, fp.law.delta_theta_d_rad + fs.delta_correction_rad[0],
-                                        fp.law.delta_theta_i_rad + fs.delta_correction_rad[1])
+            x_d = disturbance_direction(x_B, law.delta_theta_d_rad, law.delta_theta_i_rad)
             p_meas = p_meas + tau * fp.speed_m_s * x_d
             x_now = x_B + tau * jnp.cross(heading_angular_velocity(fs.last_cmd_rad_s[0], fs.last_cmd_rad_s[1], x_B), x_B)
             x_B = x_now / jnp.linalg.norm(x_now)
@@ -175,9 +178,6 @@ def make_follow_controller(path, config: FollowConfig, frame_period_s: float, co
         p_ref = p_meas + fp.reference_offset_m * x_B + fs.lever_shift_world_m
         s = paths.project(path, p_ref, fs.s_m)
         frame = paths.frame_at(path, s)
-        corr = fs.delta_correction_rad
-        law = fp.law._replace(delta_theta_d_rad=fp.law.delta_theta_d_rad + corr[0],
-                              delta_theta_i_rad=fp.law.delta_theta_i_rad + corr[1])
         # ``path`` is the steering path r_c, built assuming the steady axis A(x_F; δ) (the
         # δ-tilted tangent, helixjax.steering_path).  The swimmer's actual steady axis differs
         # (the δ the physics needs, rate biases the law holds with a small angle error), so the

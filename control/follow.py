@@ -218,9 +218,7 @@ def run_follow(path_name="line", preset="shm", plant="magnetic", open_loop=False
     calibrated cameras of ``cameras`` = cameras.json, helixjax.vision.camera_model).
     ``predict_latency``: the fraction of the camera latency over which the measured pose is carried
     forward by the last command before steering (:class:`.closed_loop.FollowConfig`); default
-    ``PREDICT_LATENCY_SLOW_CAMERA`` (0.75) for a swimmer whose time scale σ_T < 0.5 — its camera is
-    over 2× slower than the paper's relative to the swimmer (abf: 4.2×), where the one-frame latency
-    is a sizeable part of the loop's time — else 0 (the paper's loop).
+    :func:`.closed_loop.default_predict_latency` of the swimmer (0.75 for abf, 0 for the paper's).
     """
     import jax
     import jax.numpy as jnp

@@ -32,7 +32,7 @@ from .parametrization import (HEADLINE_NAMES, BaseModel, base_model, make_parame
 from .uncertainty import correlation, delta_method, identifiability_warnings, theta_covariance
 from .windows import build_windows, field_frequency_Hz
 
-__all__ = ["FitConfig", "FitResult", "Start", "fit_logs", "fit_windows_batch", "prepare", "problem_for", "starts_for",
+__all__ = ["FitConfig", "FitResult", "Start", "fit_logs", "fit_windows_batch", "prepare", "problem_for", "starts_for", "start_from_mobility",
            "check_follows_field", "operating_point", "validate_config"]
 
 
@@ -264,14 +264,20 @@ class Start(NamedTuple):
     ell_scale_m: float
 
 
+def start_from_mobility(M, reference_viscosity_Pa_s, label) -> Start:
+    """A :class:`Start` at the 6×6 mobility ``M``: the tracked-offset scale is its propulsion
+    length per turn 2π|k|, k = (D C⁻¹)_xx (m/rad)."""
+    M = np.asarray(M, dtype=float)
+    k = float(np.linalg.solve(M[3:, 3:], M[:3, 3:].T).T[0, 0])
+    return Start(M, float(reference_viscosity_Pa_s), label, max(abs(2 * math.pi * k), 1e-9))
+
+
 def starts_for(logs, config: FitConfig, ell0_m=0.0):
     """Starting models: ``config.init`` (one) or the data-driven ones of :mod:`.initial`."""
     if config.init is not None:
         m = config.init if isinstance(config.init, ModelFile) else read_model(config.init)
-        M = np.asarray(m.mobility)
-        k = float(np.linalg.solve(M[3:, 3:], M[:3, 3:].T).T[0, 0])
-        label = f"--init {getattr(m, 'path', None) or 'model'}"
-        return [Start(M, float(m.reference_viscosity_Pa_s), label, max(abs(2 * math.pi * k), 1e-9))]
+        return [start_from_mobility(m.mobility, m.reference_viscosity_Pa_s,
+                                    f"--init {getattr(m, 'path', None) or 'model'}")]
     out = []
     try:
         ims = initial_models(logs, ell0_m)

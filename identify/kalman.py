@@ -274,8 +274,8 @@ def check_uniform(data: WindowData):
     J = idx0.shape[0]
     ok = (np.abs(w) < 1e-6) & (idx0 == np.arange(J)[:, None])
     if not np.all(ok | (mask == 0)):
-        raise NonUniformFramesError("--estimator kalman needs a uniform camera rate (observations on the frame grid of the "
-                         "log's median period); use --estimator shooting for jittered frame times")
+        raise NonUniformFramesError("--estimator kalman needs a uniform camera rate (observations on the frame grid "
+                                    "of the log's median period); use --estimator shooting for jittered frame times")
 
 
 def _window_params(par, spec: WindowSpec, theta, data: WindowData, base, temperature_K, log_T_factor):

@@ -455,9 +455,7 @@ def fit_kalman(logs, config: api.FitConfig = api.FitConfig(), *, start=None, fit
         st, ell_fit = kept["start"], kept["ell0_m"]
         th0 = np.asarray(start.theta, dtype=float)[None]
     else:  # a result without its start (built elsewhere): re-based at its estimate
-        M0 = np.asarray(start.model.mobility, dtype=float)
-        k = float(np.linalg.solve(M0[3:, 3:], M0[:3, 3:].T).T[0, 0])
-        st = api.Start(M0, float(start.model.reference_viscosity_Pa_s), "shooting fit", max(abs(2 * math.pi * k), 1e-9))
+        st = api.start_from_mobility(start.model.mobility, start.model.reference_viscosity_Pa_s, "shooting fit")
         ell_fit = float(start.values.get("tracked_point_offset_m", ell0))
         th0 = None
     par, base, data, spec, _, _, knowns = api.problem_for(logs, config, st, ell_fit, sig, dt)
