@@ -16,6 +16,15 @@ frequency: whatever the program, se(C13)/C11 ≈ σ_θ/√(frames), docs/identif
 
     python benchmarks/identify_any.py [--n 20] [--duration-s 60] [--seed0 1000] [--out out/identify_any]
 
+``--micro`` (issue 14): random *micro* swimmers instead (``random_micro_swimmer``: µm helix and
+head in water, step-out 20–60 Hz, near-buoyant, 293 K), their logs written with Brownian motion
+by the generator's own Euler–Maruyama scheme at the centre of mobility (``simulate_brownian``,
+not helixjax's plant), tracking noise of ``excite``'s scale-aware default (4 % of the pitch per
+turn, ≥ 0.5 µm; 1°), meta.json ``temperature_K`` set; ``helixjax identify`` (``--estimator
+auto``: the Kalman fit when the diffusion matters) judged as above.
+
+    python benchmarks/identify_any.py --micro [--n 5] [--duration-s 60]
+
 Prints one row per swimmer and a JSON summary as the last line.
 """
 
@@ -40,6 +49,7 @@ def main():
     ap.add_argument("--duration-s", type=float, default=60.0)
     ap.add_argument("--seed0", type=int, default=1000)
     ap.add_argument("--out", default="out/identify_any")
+    ap.add_argument("--micro", action="store_true", help="micro swimmers with Brownian motion (issue 14)")
     args = ap.parse_args()
     import jax
 
@@ -50,13 +60,14 @@ def main():
     exe = os.path.join(os.path.dirname(sys.executable), "helixjax")
     rows = []
     print(f"{'#':>3} {'f_so':>5} {'lever':>6} {'c13/√':>7} {'μ':>5} | {'C11 err':>8} {'z':>5} | {'C13 err':>8} {'z':>5} | "
-          f"{'C33 err':>8} {'z':>5} | {'se/c11':>7} {'T5%':>6} | conv start pass  wall")
+          f"{'C33 err':>8} {'z':>5} | {'se/c11':>7} {'T5%':>6} | conv est start pass  wall  (lever: mm, µm with --micro)")
     for i in range(args.n):
         seed = args.seed0 + i
         rng = np.random.default_rng(seed)
-        sw = G.random_swimmer(rng)
+        sw = G.random_micro_swimmer(rng) if args.micro else G.random_swimmer(rng)
         prog = G.design_for(sw, args.duration_s, seed)
-        lg = G.swimmer_log(sw, prog, duration_s=args.duration_s, rate_Hz=30.0, seed=seed, lost_fraction=0.05)
+        noise = dict(noise_pos_m=G.micro_noise_pos_m(sw), brownian=True) if args.micro else {}
+        lg = G.swimmer_log(sw, prog, duration_s=args.duration_s, rate_Hz=30.0, seed=seed, lost_fraction=0.05, **noise)
         d = os.path.join(args.out, f"swimmer{i:02d}")
         write_log(os.path.join(d, "log"), lg, overwrite=True)
         model = os.path.join(d, "model.json")
@@ -68,7 +79,7 @@ def main():
         wall = time.perf_counter() - t0
         M = sw.mobility
         tv = {"C11": M[3, 3], "C13": M[3, 5], "C33": M[5, 5]}
-        row = dict(i=i, seed=seed, f_so_Hz=sw.f_so_Hz, lever_arm_mm=sw.lever_arm_m * 1e3,
+        row = dict(i=i, seed=seed, f_so_Hz=sw.f_so_Hz, lever_arm_mm=sw.lever_arm_m * 1e3, estimator=None,
                    c13_norm=M[3, 5] / np.sqrt(M[3, 3] * M[5, 5]), viscosity=sw.viscosity_Pa_s, rc=p.returncode,
                    wall_s=wall, min_hold_Hz=sw.min_hold_Hz)
         if not os.path.exists(model):
@@ -86,14 +97,14 @@ def main():
             row[n + "_rel"], row[n + "_z"] = e, z
             ok &= abs(e) <= 0.05 and abs(z) <= 3.0
         se13 = std.get("C13") or float("nan")
-        row.update(converged=bool(fit.get("converged")), start=fit.get("start"), passed=bool(ok and fit.get("converged")),
+        row.update(estimator=fit.get("estimator", "shooting"), converged=bool(fit.get("converged")), start=fit.get("start"), passed=bool(ok and fit.get("converged")),
                    delta_theta_i_rad=obj["delta_theta_i_rad"], C13_se_over_C11=se13 / tv["C11"],
                    T_for_5pct_s=args.duration_s * (se13 / abs(tv["C13"]) / 0.025) ** 2)
         rows.append(row)
-        print(f"{i:3d} {sw.f_so_Hz:5.2f} {sw.lever_arm_m * 1e3:+6.2f} {row['c13_norm']:+7.3f} {sw.viscosity_Pa_s:5.2f} | "
+        print(f"{i:3d} {sw.f_so_Hz:5.2f} {sw.lever_arm_m * (1e6 if args.micro else 1e3):+6.2f} {row['c13_norm']:+7.3f} {sw.viscosity_Pa_s:5.2f} | "
               f"{row['C11_rel']:+8.2%} {row['C11_z']:+5.2f} | {row['C13_rel']:+8.2%} {row['C13_z']:+5.2f} | "
               f"{row['C33_rel']:+8.2%} {row['C33_z']:+5.2f} | {row['C13_se_over_C11']:7.1e} {row['T_for_5pct_s']:6.0f} | "
-              f"{str(row['converged'])[0]:>4} "
+              f"{str(row['converged'])[0]:>4} {row['estimator'][:1]} "
               f"{(row['start'] or '')[:12]:12s} {str(row['passed'])[0]:>4} {wall:5.1f}", flush=True)
     n_pass = sum(r["passed"] for r in rows)
     print(json.dumps(dict(n=len(rows), passed=n_pass, converged=sum(bool(r.get("converged")) for r in rows),

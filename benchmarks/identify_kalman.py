@@ -58,6 +58,7 @@ def main():
     ap.add_argument("--skip-default", action="store_true")
     ap.add_argument("--skip-cost", action="store_true")
     ap.add_argument("--reverse-gradient", action="store_true", help="also time the full NLL's reverse-mode gradient")
+    ap.add_argument("--dump", metavar="JSON", help="write the coverage rows' per-log values, z and stop reasons here")
     args = ap.parse_args()
     import jax
 
@@ -169,16 +170,22 @@ def main():
                         s = math.sqrt(Cv[i, i]) if np.isfinite(Cv[i, i]) and Cv[i, i] > 0 else float("nan")
                         zs[n].append((v[i] - truth[n]) / s)
                         rels[n].append((v[i] - truth[n]) / truth[n])
+                row.setdefault("per_log", {})[nm] = dict(z=zs, rel=rels)
                 row[nm] = {n: dict(covered=int(np.sum(np.abs(np.asarray(zs[n])) <= 1.96)),
                                    z_rms=float(np.sqrt(np.nanmean(np.square(zs[n])))),
                                    rel_rms=float(np.sqrt(np.mean(np.square(rels[n]))))) for n in HEAD}
             row["wall_s"] = dict(shooting=t1 - t0, kalman=t2 - t1)
             row["kalman_stops"] = {r: reasons.count(r) for r in set(reasons)}
+            row["per_log"]["kalman_stops"] = list(reasons)
             cov_out.append(row)
-            print("coverage", json.dumps(row), flush=True)
+            print("coverage", json.dumps({k: v for k, v in row.items() if k != "per_log"}), flush=True)
+            if args.dump:
+                with open(args.dump, "w") as fh:
+                    json.dump(cov_out, fh, default=float, indent=1)
     out["coverage"] = cov_out
     out["load_end"] = os.getloadavg()[0]
-    print(json.dumps(out, default=float))
+    print(json.dumps({**out, "coverage": [{k: v for k, v in r.items() if k != "per_log"} for r in cov_out]},
+                     default=float))
 
 
 if __name__ == "__main__":

@@ -46,9 +46,9 @@ def register(sub) -> None:
                    help="camera frames (= controller updates) per second (default: the preset's, 25 Hz)")
     p.add_argument("--predict-latency", type=float, default=None, metavar="FRACTION",
                    help="steer on a predicted pose: the measurement (one camera latency old) carried forward by "
-                        "the last command over this fraction of the latency; 0 = the paper's loop (default: 0.75 "
-                        "for a swimmer whose camera is > 2× slower than the paper's in its own time, e.g. abf; "
-                        "else 0)")
+                        "the last command over this fraction of the latency; 0 = the paper's loop (default: 0.5 "
+                        "for a swimmer whose camera is > 2× slower than the paper's in its own time, e.g. abf — "
+                        "whose default gain length is then 0.8× the scaled paper's, 4 µm; else 0)")
     p.add_argument("--out", default="out/follow", help="output folder")
     p.set_defaults(func=_main)
 

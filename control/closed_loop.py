@@ -38,7 +38,7 @@ from .synthesis import advance_phase, model_field, model_field_at, paper_field
 from helixjax.fields import field_at, rotation_basis
 
 __all__ = ["FollowConfig", "FollowParams", "FollowState", "make_follow_controller", "init_follow_state",
-           "follow_rollout", "default_predict_latency", "true_errors", "point_errors", "centre_of_mobility_offset_m", "chosen_point_offset_m"]
+           "follow_rollout", "default_predict_latency", "default_gain_length_factor", "true_errors", "point_errors", "centre_of_mobility_offset_m", "chosen_point_offset_m"]
 
 
 class FollowConfig(NamedTuple):
@@ -111,10 +111,18 @@ class FollowState(NamedTuple):
 
 
 DELTA_CORRECTION_MAX_RAD = 0.35
-# FollowConfig.predict_latency where the camera is slow in the swimmer's own time: measured on the
-# abf sinusoid (seed 0, batch 4, RMS distance): 0 → 0.553, 0.5 → 0.290, 0.75 → 0.274, 1 → 0.335,
-# 1.25 → 0.431 µm (line 0.176 → 0.157, helix 0.174 → 0.208 µm at 0.75)
-PREDICT_LATENCY_SLOW_CAMERA = 0.75
+SLOW_CAMERA_TIME_SCALE = 0.5  # σ_T below which the paper's camera rate is slow for the swimmer
+# Defaults where the camera is slow in the swimmer's own time (σ_T < SLOW_CAMERA_TIME_SCALE),
+# measured on abf (batch 4, RMS distance of O_G, Brownian plant, 25 Hz).  With the paper's gain
+# length × σ_L (5 µm) the sinusoid's RMS against the predicted fraction f: 0 → 0.553, 0.5 → 0.290,
+# 0.75 → 0.274, 1 → 0.335, 1.25 → 0.431 µm (seed 0).  The predictor lets the loop run faster:
+# gain length 4 µm (× 0.8), f = 0.75 → 0.241 µm, f = 0.5 → 0.220 µm (seed 1: 0.238, against
+# 0.282 at 5 µm, f = 0.75); 3 µm → 0.265 µm, 2 of 4 converged (too fast for the latency).
+# Without Brownian motion the sinusoid still leaves 0.183 µm (4 µm, f = 0.5): its bound is the
+# loop's tracking of the 6 µm radius of curvature, not the diffusion.  Line 0.157 → 0.145 µm,
+# helix 0.208 → 0.179 µm at (4 µm, 0.5) against (5 µm, 0.75).
+PREDICT_LATENCY_SLOW_CAMERA = 0.5
+GAIN_LENGTH_SLOW_CAMERA = 0.8
 
 ADAPT_GATE_M = 0.4e-3  # steadiness: |d̄_fast − d̄_slow| scale of the gate (m)
 ADAPT_FAR_M = 3e-3  # no update farther than this from the path (m)
@@ -128,7 +136,15 @@ def default_predict_latency(time_scale: float) -> float:
     (helixjax.scale): ``PREDICT_LATENCY_SLOW_CAMERA`` when σ_T < 0.5 — a camera at the paper's
     rate is then over 2× slower relative to the swimmer (abf: 4.2×) and its one-frame latency a
     sizeable part of the loop's time constant —, else 0 (the paper's loop, unchanged)."""
-    return PREDICT_LATENCY_SLOW_CAMERA if float(time_scale) < 0.5 else 0.0
+    return PREDICT_LATENCY_SLOW_CAMERA if float(time_scale) < SLOW_CAMERA_TIME_SCALE else 0.0
+
+
+def default_gain_length_factor(time_scale: float) -> float:
+    """The factor on the similarity-scaled gain length (the paper's 4 mm × σ_L) of a swimmer of
+    time scale σ_T: ``GAIN_LENGTH_SLOW_CAMERA`` where the latency predictor is on by default
+    (σ_T < 0.5: with the stale pose carried forward the loop can be run faster than at
+    similarity), else 1 (the paper's gains)."""
+    return GAIN_LENGTH_SLOW_CAMERA if float(time_scale) < SLOW_CAMERA_TIME_SCALE else 1.0
 
 
 def init_follow_state(state0: PlantState, s0_m=0.0, config: FollowConfig = FollowConfig(), phase0_rad=0.0) -> FollowState:

@@ -10,9 +10,11 @@ Any swimmer (``--preset abf``, the micro swimmer): the paths, starts, gains, cam
 and tolerances are the paper's carried to the swimmer by :mod:`helixjax.scale` — lengths ×
 σ_L (body length against the paper's 20 mm), times × σ_T (body-length travel time against
 the paper's 6.7 s); for ``abf`` the line is 100 µm long, starts 6 µm off, the camera noise
-0.06 µm, and Brownian motion is on in the plant; the summary then gives the Brownian floor
-(the RMS distance a perfect controller acting once per camera frame would leave) and the
-run's RMS distance against it.
+0.06 µm, and Brownian motion is on in the plant; its 25 Hz camera being slow for it, the
+loop steers on the pose predicted over half the latency and its gain length is 4 µm (0.8 × the
+scaled 5 µm; docs/micro.md); the summary then gives the Brownian floor (the RMS distance a
+perfect controller acting once per camera frame would leave) and the run's RMS distance
+against it.
 
 Which point: the body point put on the path is ``--on-path`` — by default the tracked point
 (O_G, what the cameras and a log report); the controller steers the centre of mobility along
@@ -46,7 +48,7 @@ from helixjax.scale import swimmer_scale
 
 from .on_path import describe_point, on_path_setup
 
-__all__ = ["PAPER_PATHS", "make_path", "default_follow_params", "run_follow", "summarize_errors"]
+__all__ = ["PAPER_PATHS", "make_path", "default_follow_params", "default_gains", "Gains", "run_follow", "summarize_errors"]
 
 PAPER_PATHS = ("line", "helix", "sinusoid")
 FRAME_RATE_HZ = 25.0
@@ -90,6 +92,19 @@ class Gains(NamedTuple):
         k = float(length_scale)
         return self._replace(kd1_per_m2=self.kd1_per_m2 / k**2, kt1_per_m=self.kt1_per_m / k,
                              kd2_per_m2=self.kd2_per_m2 / k**2, kt2_per_m=self.kt2_per_m / k)
+
+
+def default_gains(scale=None) -> Gains:
+    """The default gains of a swimmer of :class:`helixjax.scale.SwimmerScale` ``scale`` (default
+    the paper's): the paper's critically damped 4 mm loop scaled by σ_L, its length ×
+    :func:`.closed_loop.default_gain_length_factor` (0.8 where the camera is slow for the swimmer
+    and the latency predictor is on, e.g. abf: 4 µm instead of 5 µm)."""
+    from helixjax.scale import SwimmerScale
+
+    from .closed_loop import default_gain_length_factor
+
+    sc = SwimmerScale() if scale is None else scale
+    return Gains().scaled(sc.length * default_gain_length_factor(sc.time))
 
 
 def default_follow_params(model_params, info, freq_Hz=None, gains: Gains = Gains(), delta_theta_i_rad=None,
@@ -218,7 +233,7 @@ def run_follow(path_name="line", preset="shm", plant="magnetic", open_loop=False
     calibrated cameras of ``cameras`` = cameras.json, helixjax.vision.camera_model).
     ``predict_latency``: the fraction of the camera latency over which the measured pose is carried
     forward by the last command before steering (:class:`.closed_loop.FollowConfig`); default
-    :func:`.closed_loop.default_predict_latency` of the swimmer (0.75 for abf, 0 for the paper's).
+    :func:`.closed_loop.default_predict_latency` of the swimmer (0.5 for abf, 0 for the paper's).
     """
     import jax
     import jax.numpy as jnp
@@ -259,7 +274,7 @@ def run_follow(path_name="line", preset="shm", plant="magnetic", open_loop=False
         # model's hold angle at THIS run's frequency (the file's δθi holds at the logs' own
         # operating frequency, generally another one)
         model_params, _ = params_from_model_file(model_file, true_params)
-    gains = Gains().scaled(sc.length)
+    gains = default_gains(sc)
     if gains_file is not None:
         from .gains_io import read_gains
 

@@ -735,7 +735,7 @@ def setup(s: TuneSettings, gains=None):
     jax.config.update("jax_enable_x64", True)
     from helixjax import presets
 
-    from .follow import Gains, default_follow_params, make_path
+    from .follow import Gains, default_follow_params, default_gains, make_path
 
     check_settings(s, None, Gains() if gains is None else gains)
     true_params, info = presets.preset(s.preset)
@@ -745,7 +745,7 @@ def setup(s: TuneSettings, gains=None):
     sc = swimmer_scale(info)
     path = make_path(s.path, sc.length)
     if gains is None:
-        gains = Gains().scaled(sc.length)
+        gains = default_gains(sc)
     check_settings(s, info, gains)  # memory estimate
     model_params = true_params
     if s.model_file is not None:

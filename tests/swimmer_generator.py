@@ -37,7 +37,7 @@ from scipy.integrate import solve_ivp
 MU0 = 4e-7 * math.pi
 G_M_S2 = 9.81
 
-__all__ = ["random_swimmer", "draw_swimmer", "design_for", "f_so_Hz", "min_hold_Hz", "resistance_helix_head", "simulate_ivp", "swimmer_log", "held_spin", "Swimmer"]
+__all__ = ["random_swimmer", "draw_swimmer", "random_micro_swimmer", "draw_micro_swimmer", "micro_noise_pos_m", "centre_of_mobility", "simulate_brownian", "design_for", "f_so_Hz", "min_hold_Hz", "resistance_helix_head", "simulate_ivp", "swimmer_log", "held_spin", "Swimmer"]
 
 
 def _skew(r):
@@ -69,6 +69,43 @@ def resistance_helix_head(mu, R, p, N, b, a, phase, head_offset, origin, hand=-1
     kf, kt = 6 * math.pi * mu * a, 8 * math.pi * mu * a**3
     Res += np.block([[kf * np.eye(3), -kf * S], [kf * S, kt * np.eye(3) - kf * S @ S]])
     return 0.5 * (Res + Res.T)
+
+
+def centre_of_mobility(M):
+    """Body-frame point r_cm (relative to the point M is written about) where the coupling block
+    is symmetric: D_P = D − [r]× C symmetric (3 antisymmetric equations, solved here)."""
+    C0, D0 = M[3:, 3:], M[:3, 3:]
+    Aop = np.zeros((3, 3))
+    for j in range(3):
+        e = np.zeros(3)
+        e[j] = 1.0
+        X = -_skew(e) @ C0
+        Aop[:, j] = [X[1, 2] - X[2, 1], X[2, 0] - X[0, 2], X[0, 1] - X[1, 0]]
+    rhs = -np.array([D0[1, 2] - D0[2, 1], D0[2, 0] - D0[0, 2], D0[0, 1] - D0[1, 0]])
+    return np.linalg.solve(Aop, rhs)
+
+
+def _placed_mobility(rng, mu, R, p, N, b, a, phase, head_off, *, lever_arm_m=None, near_diagonal=False,
+                     lever_range=(0.5e-3, None)):
+    """(M about O_G, hand, x_G, r_cm): the helix wound to advance along +x_B, O_G placed on the
+    axis ``lever_arm_m`` ahead of the centre of mobility (default random sign, |·| in
+    ``lever_range`` — upper bound None: 0.35 × the helix length), or at it (``near_diagonal``)."""
+    hand = -1.0
+    M0 = np.linalg.inv(resistance_helix_head(mu, R, p, N, b, a, phase, head_off, np.zeros(3), hand))
+    if held_spin(M0, 0.0)[0] < 0:  # wind it the other way so that it advances along +x_B
+        hand = 1.0
+        M0 = np.linalg.inv(resistance_helix_head(mu, R, p, N, b, a, phase, head_off, np.zeros(3), hand))
+    r_cm = centre_of_mobility(M0)
+    if near_diagonal:
+        x_G = r_cm[0]
+    elif lever_arm_m is not None:
+        x_G = r_cm[0] + lever_arm_m
+    else:
+        hi = lever_range[1] if lever_range[1] is not None else 0.35 * N * p
+        x_G = r_cm[0] + rng.choice([-1, 1]) * rng.uniform(lever_range[0], hi)
+    origin = np.array([x_G, r_cm[1] if near_diagonal else 0.0, r_cm[2] if near_diagonal else 0.0])
+    M = np.linalg.inv(resistance_helix_head(mu, R, p, N, b, a, phase, head_off, origin, hand))
+    return 0.5 * (M + M.T), hand, x_G, r_cm
 
 
 class Swimmer(dict):
@@ -125,33 +162,8 @@ def draw_swimmer(rng, *, lever_arm_m=None, weight_factor=None, near_diagonal=Fal
     a = rng.uniform(1.5e-3, 3.5e-3)
     phase = rng.uniform(0, 2 * math.pi)
     head_off = rng.normal(0.0, 0.15 * a, 2)
-    L = N * p
-    # centre of mobility: the point where the coupling block is symmetric (found numerically)
-    hand = -1.0
-    M0 = np.linalg.inv(resistance_helix_head(mu, R, p, N, b, a, phase, head_off, np.zeros(3), hand))
-    if held_spin(M0, 0.0)[0] < 0:  # wind it the other way so that it advances along +x_B
-        hand = 1.0
-        M0 = np.linalg.inv(resistance_helix_head(mu, R, p, N, b, a, phase, head_off, np.zeros(3), hand))
-    C0, D0 = M0[3:, 3:], M0[:3, 3:]
-    # D_P = D − [r]× C is symmetric at r = r_cm: solve the 3 antisymmetric equations
-    Aop = np.zeros((3, 3))
-    for j in range(3):
-        e = np.zeros(3)
-        e[j] = 1.0
-        X = -_skew(e) @ C0
-        Aop[:, j] = [X[1, 2] - X[2, 1], X[2, 0] - X[0, 2], X[0, 1] - X[1, 0]]
-    rhs = -np.array([D0[1, 2] - D0[2, 1], D0[2, 0] - D0[0, 2], D0[0, 1] - D0[1, 0]])
-    r_cm = np.linalg.solve(Aop, rhs)
-    if near_diagonal:
-        x_G = r_cm[0]
-    elif lever_arm_m is not None:
-        x_G = r_cm[0] + lever_arm_m
-    else:
-        x_G = r_cm[0] + rng.choice([-1, 1]) * rng.uniform(0.5e-3, 0.35 * L)
-    origin = np.array([x_G, r_cm[1] if near_diagonal else 0.0, r_cm[2] if near_diagonal else 0.0])
-    Res = resistance_helix_head(mu, R, p, N, b, a, phase, head_off, origin, hand)
-    M = np.linalg.inv(Res)
-    M = 0.5 * (M + M.T)
+    M, hand, x_G, r_cm = _placed_mobility(rng, mu, R, p, N, b, a, phase, head_off, lever_arm_m=lever_arm_m,
+                                         near_diagonal=near_diagonal)
     # NdFeB magnet Ø 1.2a × 0.8a in the head (Br 1.2 T), tail resin in glycerol-like fluid
     V_mag = math.pi * (1.2 * a) ** 2 / 4 * (0.8 * a)
     m0 = 1.2 * V_mag / MU0
@@ -172,6 +184,52 @@ def draw_swimmer(rng, *, lever_arm_m=None, weight_factor=None, near_diagonal=Fal
                    tracked_offset_m=float(tracked_offset_m),
                    geometry=dict(hand=hand, helix_radius_m=R, pitch_m=p, turns=N, filament_radius_m=b, head_radius_m=a,
                                  phase_rad=phase, head_offset_m=head_off.tolist(), origin_x_m=x_G))
+
+
+def draw_micro_swimmer(rng):
+    """A random micro swimmer (ABF scale, outside the ``abf`` preset's family): the same
+    helix + head resistive-force sum at µm sizes in water (μ = 1e-3 × U(0.8, 1.2) Pa·s, 293 K):
+    R U(1, 2.5) µm, pitch R × U(3, 6), U(2, 4) turns, filament U(0.2, 0.4) µm, head radius
+    U(1.5, 3) µm off the axis by N(0, 0.15 a); O_G 0.5 µm–0.35 L from the centre of mobility,
+    either side; moment 1e-13 A·m² × (a / 2 µm)³ × logU(0.3, 3) (a soft-magnetic head);
+    near-buoyant (body 20–150 kg/m³ denser than water); B0 putting step-out at logU(20, 60) Hz
+    within 0.5–10 mT."""
+    mu = 1e-3 * rng.uniform(0.8, 1.2)
+    R = rng.uniform(1.0e-6, 2.5e-6)
+    p = R * rng.uniform(3.0, 6.0)
+    N = rng.uniform(2.0, 4.0)
+    b = rng.uniform(0.2e-6, 0.4e-6)
+    a = rng.uniform(1.5e-6, 3.0e-6)
+    phase = rng.uniform(0, 2 * math.pi)
+    head_off = rng.normal(0.0, 0.15 * a, 2)
+    M, hand, x_G, r_cm = _placed_mobility(rng, mu, R, p, N, b, a, phase, head_off, lever_range=(0.5e-6, None))
+    m = 1e-13 * (a / 2e-6) ** 3 * math.exp(rng.uniform(math.log(0.3), math.log(3.0)))
+    V = math.pi * b * b * N * math.hypot(p, 2 * math.pi * R) + 4 / 3 * math.pi * a**3
+    W = G_M_S2 * rng.uniform(20.0, 150.0) * V
+    fso_target = math.exp(rng.uniform(math.log(20.0), math.log(60.0)))
+    B0 = float(np.clip(fso_target / f_so_Hz(M, m, 1.0), 0.5e-3, 10e-3))
+    origin = np.array([x_G, 0.0, 0.0])
+    return Swimmer(mobility=M, viscosity_Pa_s=mu, magnetic_moment_A_m2=m, net_weight_N=W, B0_T=B0,
+                   f_so_Hz=f_so_Hz(M, m, B0), min_hold_Hz=min_hold_Hz(M, W), lever_arm_m=x_G - r_cm[0],
+                   tracked_offset_m=0.0, temperature_K=293.0, centre_of_mobility_m=(r_cm - origin).tolist(),
+                   geometry=dict(hand=hand, helix_radius_m=R, pitch_m=p, turns=N, filament_radius_m=b, head_radius_m=a,
+                                 phase_rad=phase, head_offset_m=head_off.tolist(), origin_x_m=x_G))
+
+
+def micro_noise_pos_m(sw):
+    """Position tracking noise of ``excite``'s scale-aware default for ``sw``: 4 % of the
+    propulsion per turn 2π (D C⁻¹)_xx, within 0.5–50 µm (written here)."""
+    return float(np.clip(0.04 * 2 * math.pi * abs(held_spin(sw.mobility, sw.net_weight_N)[0]), 0.5e-6, 50e-6))
+
+
+def random_micro_swimmer(rng):
+    """:func:`draw_micro_swimmer` redrawn until it propels ≥ 1 µm per turn and holds altitude below
+    0.6 f_so."""
+    for _ in range(200):
+        sw = draw_micro_swimmer(rng)
+        if 2 * math.pi * held_spin(sw.mobility, sw.net_weight_N)[0] >= 1e-6 and sw.min_hold_Hz < 0.6 * sw.f_so_Hz:
+            return sw
+    raise RuntimeError("generator: no acceptable micro swimmer in 200 draws")
 
 
 def _quat_rot(q):
@@ -211,9 +269,83 @@ def simulate_ivp(sw, field_t_s, field_B_T, t_frames, q0, rtol=1e-9):
     return sol.y[:3].T, q / np.linalg.norm(q, axis=1)[:, None]
 
 
+BOLTZMANN_J_PER_K = 1.380649e-23
+
+
+def _quat_mul(a, b):
+    w1, x1, y1, z1 = a
+    w2, x2, y2, z2 = b
+    return np.array([w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2, w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
+                     w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2, w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2])
+
+
+def _quat_exp(phi):
+    """Unit quaternion of the rotation vector ``phi`` (rad)."""
+    a = float(np.linalg.norm(phi))
+    if a < 1e-12:
+        return np.array([1.0, *(0.5 * phi)])
+    return np.array([math.cos(a / 2), *(math.sin(a / 2) / a * phi)])
+
+
+def simulate_brownian(sw, field_t_s, field_B_T, t_frames, q0, *, temperature_K, dt_s, seed):
+    """Positions of O_G (n, 3) and quaternions (n, 4) at ``t_frames`` under thermal noise: an
+    Euler–Maruyama scheme written here (not :mod:`helixjax.integrate`), on the *centre of
+    mobility* P (body offset d from O_G, :func:`centre_of_mobility`), where the coupling block is
+    symmetric and the Itô drift kT ∇·M of the rigid body vanishes (Delong, Balboa Usabiaga &
+    Donev, J. Chem. Phys. 143, 144107 (2015)); O_G = P − R d then carries the rotational
+    diffusion's own drift towards P.
+
+    Step (dt ≤ ``dt_s``, a divisor of the frame period): the deterministic twist
+    M_P [Rᵀ F_w; m × RᵀB − d × RᵀF_w] by the midpoint rule, plus the kick ξ = chol(2 k_B T M_P dt) z
+    in the body frame: x_P += R (v dt + ξ_v), q ← q ⊗ exp((Ω dt + ξ_Ω)/2).  M_P = J M Jᵀ,
+    J = [[I, −[d]×], [0, I]] (v_P = v_G + Ω × d, T_P = T_G − d × F)."""
+    M = np.asarray(sw["mobility"], dtype=float)
+    d = centre_of_mobility(M)
+    J = np.block([[np.eye(3), -_skew(d)], [np.zeros((3, 3)), np.eye(3)]])
+    MP = J @ M @ J.T
+    MP = 0.5 * (MP + MP.T)
+    m_b = np.array([0.0, sw["magnetic_moment_A_m2"], 0.0])
+    Fw = np.array([0.0, 0.0, -sw["net_weight_N"]])
+    ft, FB = np.asarray(field_t_s), np.asarray(field_B_T)
+    frame_dt = float(t_frames[1] - t_frames[0])
+    sub = max(1, int(math.ceil(frame_dt / dt_s - 1e-9)))
+    h = frame_dt / sub
+    Lk = np.sqrt(2.0 * BOLTZMANN_J_PER_K * temperature_K * h) * np.linalg.cholesky(MP)
+    rng = np.random.default_rng(seed)
+
+    def field(t):
+        return np.array([np.interp(t, ft, FB[:, k]) for k in range(3)])
+
+    def twist(t, q):
+        Rm = _quat_rot(q)
+        Fb = Rm.T @ Fw
+        return MP @ np.concatenate([Fb, np.cross(m_b, Rm.T @ field(t)) - np.cross(d, Fb)]), Rm
+
+    q = np.asarray(q0, dtype=float)
+    x = _quat_rot(q) @ d
+    pos, quats = [x - _quat_rot(q) @ d], [q]
+    t = float(t_frames[0])
+    for _ in range(len(t_frames) - 1):
+        for _ in range(sub):
+            tw0, R0 = twist(t, q)
+            qm = _quat_mul(q, _quat_exp(0.5 * h * tw0[3:]))
+            twm, Rmid = twist(t + 0.5 * h, qm)
+            xi = Lk @ rng.standard_normal(6)
+            x = x + Rmid @ twm[:3] * h + R0 @ xi[:3]
+            q = _quat_mul(q, _quat_exp(h * twm[3:] + xi[3:]))
+            q = q / np.linalg.norm(q)
+            t += h
+        pos.append(x - _quat_rot(q) @ d)
+        quats.append(q)
+    return np.array(pos), np.array(quats)
+
+
 def swimmer_log(sw, program, *, duration_s=60.0, rate_Hz=30.0, seed=0, noise_pos_m=50e-6,
-                noise_angle_rad=math.radians(1.0), lost_fraction=0.05, reference_viscosity_Pa_s=None):
-    """A noisy :class:`helixjax.logs.Log` of ``sw`` under ``program`` (a FieldTable), solve_ivp."""
+                noise_angle_rad=math.radians(1.0), lost_fraction=0.05, reference_viscosity_Pa_s=None,
+                brownian=False, dt_s=None):
+    """A noisy :class:`helixjax.logs.Log` of ``sw`` under ``program`` (a FieldTable): solve_ivp, or
+    with ``brownian`` (temperature ``sw.temperature_K``) :func:`simulate_brownian` at steps
+    ≤ ``dt_s`` (default 1/(40 f_max) and ≤ 0.1 / (m B0 c_max))."""
     from helixjax.fields import field_at  # the programmed field (what the coils play)
     from helixjax.logs import Log
     import jax.numpy as jnp
@@ -239,7 +371,14 @@ def swimmer_log(sw, program, *, duration_s=60.0, rate_Hz=30.0, seed=0, noise_pos
     w2, x2, y2, z2 = qr
     q0 = np.array([w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2, w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
                    w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2, w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2])
-    pos, q = simulate_ivp(sw, ft, FB, t, q0)
+    if brownian:
+        c_max = float(np.linalg.eigvalsh(np.asarray(sw["mobility"])[3:, 3:]).max())
+        bmax = float(np.max(np.linalg.norm(FB, axis=1)))
+        h = dt_s or min(1.0 / (40.0 * fmax), 0.1 / (sw["magnetic_moment_A_m2"] * bmax * c_max))
+        pos, q = simulate_brownian(sw, ft, FB, t, q0, temperature_K=float(sw["temperature_K"]), dt_s=h,
+                                   seed=seed + 7919)
+    else:
+        pos, q = simulate_ivp(sw, ft, FB, t, q0)
     xb = np.array([_quat_rot(qq)[:, 0] for qq in q])
     pos = pos + sw.get("tracked_offset_m", 0.0) * xb
     td = np.arctan2(xb[:, 1], xb[:, 0]) + rng.normal(0, noise_angle_rad, n)
@@ -252,9 +391,13 @@ def swimmer_log(sw, program, *, duration_s=60.0, rate_Hz=30.0, seed=0, noise_pos
     meta = {"format": "helixjax-log", "version": 1, "viscosity_Pa_s": float(sw["viscosity_Pa_s"]),
             "magnetic_moment_A_m2": float(sw["magnetic_moment_A_m2"]), "net_weight_N": float(sw["net_weight_N"]),
             "camera_rate_Hz": float(rate_Hz), "tracking_noise_position_m": float(noise_pos_m),
-            "tracking_noise_angle_rad": float(noise_angle_rad), "generator": "tests/swimmer_generator.py (solve_ivp)",
+            "tracking_noise_angle_rad": float(noise_angle_rad),
+            "generator": "tests/swimmer_generator.py (" + ("Euler–Maruyama at the centre of mobility" if brownian
+                                                           else "solve_ivp") + ")",
             "truth": {"reference_viscosity_Pa_s": float(mu_ref), "lever_arm_m": float(sw["lever_arm_m"]),
                       "mobility_6x6": (np.asarray(sw["mobility"]) * sw["viscosity_Pa_s"] / mu_ref).tolist()}}
+    if brownian:
+        meta["temperature_K"] = float(sw["temperature_K"])
     td = np.arctan2(np.sin(td), np.cos(td))
     ti = np.clip(ti, -math.pi / 2, math.pi / 2)
     return Log(meta=meta, t_s=t, x_m=P[:, 0] * nan, y_m=P[:, 1] * nan, z_m=P[:, 2] * nan, theta_d_rad=td * nan,
