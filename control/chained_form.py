@@ -304,7 +304,7 @@ def paper_gammas(
     dc, dtau = frame.dcurvature_ds, frame.dtorsion_ds
     d_y, d_z = _f(q.d_y), _f(q.d_z)
     th_d, th_i = _f(q.theta_de), -_f(q.theta_ie)
-    cde, sde, tde = jnp.cos(th_d), jnp.sin(th_d), jnp.tan(th_d)
+    cde, tde = jnp.cos(th_d), jnp.tan(th_d)
     cie, sie, tie = jnp.cos(th_i), jnp.sin(th_i), jnp.tan(th_i)
     cdd, sdd = jnp.cos(delta_theta_d_rad), jnp.sin(delta_theta_d_rad)
     cdi, sdi = jnp.cos(delta_theta_i_rad), jnp.sin(delta_theta_i_rad)

@@ -493,6 +493,9 @@ def fit_kalman(logs, config: api.FitConfig = api.FitConfig(), *, start=None, fit
     reason = reasons[0]
     base = jax.tree_util.tree_map(lambda x: x[0], base1)
     nll, g, H = float(nll[0]), g[0], 0.5 * (H[0] + H[0].T)
+    # the filter's consistency check: the whitened innovations' mean square (≈ 1 when the
+    # predicted S_k — tracking noise + propagated diffusion — matches the scatter seen)
+    nis = 2.0 * float(V[0]) / (5.0 * max(int(np.asarray(data.mask).sum()), 1))
     cov, ident, ev = theta_covariance(H, 1.0)
     theta = th[0]
     names, v, G = api._physical_and_jacobian(par, theta, base, knowns)
@@ -520,7 +523,7 @@ def fit_kalman(logs, config: api.FitConfig = api.FitConfig(), *, start=None, fit
     quality = dict(start.quality)
     quality.update(estimator="kalman", converged=converged, stop=reason, kalman_iterations=iters, nll=nll,
                    gauss_newton_decrement=decrement, remaining_step_headline_se=remaining_se,
-                   diffusion_block=diffusion,
+                   diffusion_block=diffusion, whitened_innovation_variance=nis,
                    nll_shooting_start=nll0, gradient_norm=float(np.linalg.norm(g)),
                    temperature_K=[float(t) for t in T_used], temperature_fitted=bool(fit_temperature),
                    temperature_std_K=T_std, sigma_position_m=float(sig[0]), sigma_angle_rad=float(sig[1]),

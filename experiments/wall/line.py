@@ -92,7 +92,6 @@ def run_line(setup: Setup, deltas_m=LINE_DELTAS_M, n_starts=4, horizon_s=12.0, s
     Returns ``(rows, free, traces)``: one dict of measures per δ, the free-plant measures on
     the same starts, and (for the figure) the steady |d_y| traces of swimmer 0 per δ."""
     import jax
-    import jax.numpy as jnp
     from tqdm.auto import tqdm
 
     from helixjax import wall_plant
