@@ -148,20 +148,29 @@ def random_swimmer(rng, *, lever_arm_m=None, weight_factor=None, near_diagonal=F
     raise RuntimeError("generator: no acceptable swimmer in 200 draws")
 
 
+def _draw_geometry(rng, mu, R, pitch_over_R, b, a):
+    """(μ, R, p, N, b, a, phase, head offset): uniform draws in the given (low, high) ranges, pitch
+    p = R × U(pitch_over_R), N U(2, 4) turns, helix-end phase U(0, 2π), head off the axis N(0, 0.15 a)."""
+    mu_, R_ = rng.uniform(*mu), rng.uniform(*R)
+    p_ = R_ * rng.uniform(*pitch_over_R)
+    N_, b_, a_ = rng.uniform(2.0, 4.0), rng.uniform(*b), rng.uniform(*a)
+    return mu_, R_, p_, N_, b_, a_, rng.uniform(0, 2 * math.pi), rng.normal(0.0, 0.15 * a_, 2)
+
+
+def _swimmer(M, hand, x_G, r_cm, mu, m, W, B0, geometry, **extra):
+    return Swimmer(mobility=M, viscosity_Pa_s=mu, magnetic_moment_A_m2=m, net_weight_N=W, B0_T=B0,
+                   f_so_Hz=f_so_Hz(M, m, B0), min_hold_Hz=min_hold_Hz(M, W), lever_arm_m=x_G - r_cm[0],
+                   geometry=dict(hand=hand, **geometry, origin_x_m=x_G), **extra)
+
+
 def draw_swimmer(rng, *, lever_arm_m=None, weight_factor=None, near_diagonal=False, tracked_offset_m=0.0):
     """Draw a physical swimmer outside the preset family (see the module docstring).
 
     ``lever_arm_m`` — put O_G this far ahead (+x) of the centre of mobility (default: random,
     either sign); ``near_diagonal`` — O_G at the centre of mobility (D nearly diagonal);
     ``weight_factor`` — W = W₀ × factor (default log-uniform 0.3–3)."""
-    mu = rng.uniform(0.5, 1.5)
-    R = rng.uniform(1.0e-3, 3.0e-3)
-    p = R * rng.uniform(1.5, 4.0)
-    N = rng.uniform(2.0, 4.0)
-    b = rng.uniform(0.25e-3, 0.6e-3)
-    a = rng.uniform(1.5e-3, 3.5e-3)
-    phase = rng.uniform(0, 2 * math.pi)
-    head_off = rng.normal(0.0, 0.15 * a, 2)
+    mu, R, p, N, b, a, phase, head_off = _draw_geometry(rng, (0.5, 1.5), (1.0e-3, 3.0e-3), (1.5, 4.0),
+                                                        (0.25e-3, 0.6e-3), (1.5e-3, 3.5e-3))
     M, hand, x_G, r_cm = _placed_mobility(rng, mu, R, p, N, b, a, phase, head_off, lever_arm_m=lever_arm_m,
                                          near_diagonal=near_diagonal)
     # NdFeB magnet Ø 1.2a × 0.8a in the head (Br 1.2 T), tail resin in glycerol-like fluid
@@ -179,11 +188,9 @@ def draw_swimmer(rng, *, lever_arm_m=None, weight_factor=None, near_diagonal=Fal
     k, _, _ = held_spin(M, W)
     if k <= 0:
         raise RuntimeError("generator: the helix should advance along +x_B")
-    return Swimmer(mobility=M, viscosity_Pa_s=mu, magnetic_moment_A_m2=m, net_weight_N=W, B0_T=B0,
-                   f_so_Hz=f_so_Hz(M, m, B0), min_hold_Hz=min_hold_Hz(M, W), lever_arm_m=x_G - r_cm[0],
-                   tracked_offset_m=float(tracked_offset_m),
-                   geometry=dict(hand=hand, helix_radius_m=R, pitch_m=p, turns=N, filament_radius_m=b, head_radius_m=a,
-                                 phase_rad=phase, head_offset_m=head_off.tolist(), origin_x_m=x_G))
+    return _swimmer(M, hand, x_G, r_cm, mu, m, W, B0, dict(
+        helix_radius_m=R, pitch_m=p, turns=N, filament_radius_m=b, head_radius_m=a, phase_rad=phase,
+        head_offset_m=head_off.tolist()), tracked_offset_m=float(tracked_offset_m))
 
 
 def draw_micro_swimmer(rng):
@@ -194,26 +201,18 @@ def draw_micro_swimmer(rng):
     either side; moment 1e-13 A·m² × (a / 2 µm)³ × logU(0.3, 3) (a soft-magnetic head);
     near-buoyant (body 20–150 kg/m³ denser than water); B0 putting step-out at logU(20, 60) Hz
     within 0.5–10 mT."""
-    mu = 1e-3 * rng.uniform(0.8, 1.2)
-    R = rng.uniform(1.0e-6, 2.5e-6)
-    p = R * rng.uniform(3.0, 6.0)
-    N = rng.uniform(2.0, 4.0)
-    b = rng.uniform(0.2e-6, 0.4e-6)
-    a = rng.uniform(1.5e-6, 3.0e-6)
-    phase = rng.uniform(0, 2 * math.pi)
-    head_off = rng.normal(0.0, 0.15 * a, 2)
+    mu, R, p, N, b, a, phase, head_off = _draw_geometry(rng, (0.8e-3, 1.2e-3), (1.0e-6, 2.5e-6), (3.0, 6.0),
+                                                        (0.2e-6, 0.4e-6), (1.5e-6, 3.0e-6))
     M, hand, x_G, r_cm = _placed_mobility(rng, mu, R, p, N, b, a, phase, head_off, lever_range=(0.5e-6, None))
     m = 1e-13 * (a / 2e-6) ** 3 * math.exp(rng.uniform(math.log(0.3), math.log(3.0)))
     V = math.pi * b * b * N * math.hypot(p, 2 * math.pi * R) + 4 / 3 * math.pi * a**3
     W = G_M_S2 * rng.uniform(20.0, 150.0) * V
     fso_target = math.exp(rng.uniform(math.log(20.0), math.log(60.0)))
     B0 = float(np.clip(fso_target / f_so_Hz(M, m, 1.0), 0.5e-3, 10e-3))
-    origin = np.array([x_G, 0.0, 0.0])
-    return Swimmer(mobility=M, viscosity_Pa_s=mu, magnetic_moment_A_m2=m, net_weight_N=W, B0_T=B0,
-                   f_so_Hz=f_so_Hz(M, m, B0), min_hold_Hz=min_hold_Hz(M, W), lever_arm_m=x_G - r_cm[0],
-                   tracked_offset_m=0.0, temperature_K=293.0, centre_of_mobility_m=(r_cm - origin).tolist(),
-                   geometry=dict(hand=hand, helix_radius_m=R, pitch_m=p, turns=N, filament_radius_m=b, head_radius_m=a,
-                                 phase_rad=phase, head_offset_m=head_off.tolist(), origin_x_m=x_G))
+    return _swimmer(M, hand, x_G, r_cm, mu, m, W, B0, dict(
+        helix_radius_m=R, pitch_m=p, turns=N, filament_radius_m=b, head_radius_m=a, phase_rad=phase,
+        head_offset_m=head_off.tolist()), tracked_offset_m=0.0, temperature_K=293.0,
+        centre_of_mobility_m=(r_cm - np.array([x_G, 0.0, 0.0])).tolist())
 
 
 def micro_noise_pos_m(sw):
