@@ -153,12 +153,14 @@ def main():
                                                              return_poses=True)
             t1 = time.perf_counter()
             T = jnp.full(spec.n_windows, float(p.temperature_K) * tf)
-            th_k, cov_k, _, reasons, bases_k = fit_kalman_batch(datas, par, spec, base, T, theta0=th_s, poses=poses)
+            th_k, cov_k, _, reasons, bases_k, cov_kg = fit_kalman_batch(datas, par, spec, base, T, theta0=th_s, poses=poses,
+                                                                        gain_aware=True)
             t2 = time.perf_counter()
             base_k = lambda b: jax.tree_util.tree_map(lambda x: x[b], bases_k)  # noqa: E731
             for nm, th_b, covf, base_b in (("shooting", th_s, lambda b: theta_covariance(
                     Ss[b], std_s[b][0] ** 2 / theta_covariance(Ss[b], 1.0)[0][0, 0])[0], lambda b: base),
-                                           ("kalman", th_k, lambda b: cov_k[b], base_k)):
+                                           ("kalman", th_k, lambda b: cov_k[b], base_k),
+                                           ("kalman_gain_aware_se", th_k, lambda b: cov_kg[b], base_k)):
                 zs = {n: [] for n in HEAD}
                 rels = {n: [] for n in HEAD}
                 for b in range(args.seeds):

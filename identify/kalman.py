@@ -62,7 +62,7 @@ from .windows import WindowData, WindowSpec
 
 __all__ = ["KalmanConfig", "Gains", "ekf_update", "ekf_predict_linear", "window_filter", "window_nll",
            "window_innovations", "kalman_filter_terms", "kalman_nll", "kalman_nll_terms", "kalman_innovations",
-           "pem_normal_equations", "pem_cost", "PEM_FD_STEP", "check_uniform", "NonUniformFramesError", "INTEGRATOR", "LOG_2PI"]
+           "pem_normal_equations", "pem_sensitivity", "pem_cost", "PEM_FD_STEP", "check_uniform", "NonUniformFramesError", "INTEGRATOR", "LOG_2PI"]
 
 INTEGRATOR = "qrk4"  # the identifier's integrator (identify/loss.py)
 LOG_2PI = float(np.log(2.0 * np.pi))
@@ -346,6 +346,26 @@ def pem_normal_equations(par, spec, theta, data, base, gains: Gains, cfg: Kalman
     Jw = ((w[1:n + 1] - w[n + 1:]) / (2.0 * h)).reshape(n, -1)
     r = w[0].reshape(-1)
     return 0.5 * r @ r, Jw @ r, Jw @ Jw.T
+
+
+def pem_sensitivity(par, spec, theta, data, base, gains: Gains, gains_pm: Gains, cfg: KalmanConfig = KalmanConfig(),
+                    h=PEM_FD_STEP):
+    """A = Σ_k ψ_K,k ψ_k ᵀ (n, n): the derivative of the prediction-error estimating equation
+    F(θ) = Σ_k ψ_K,kᵀ w_k (gains frozen at θ̂ in ψ_K, the innovations w of the filter with its
+    *own* gains at θ) — ψ_K = ∂w/∂θ with the gains held (:func:`pem_normal_equations`), ψ = the
+    total derivative, the gains K(θ ± h e_j) given in ``gains_pm`` (leading axis 2n: +h e_j then
+    −h e_j; the innovations whitened by the frozen factors L of ``gains`` throughout).  The
+    estimate's asymptotic covariance is A⁻¹ H A⁻ᵀ (H = Σ ψ_K ψ_Kᵀ, the score variance at white
+    innovations): H⁻¹ only when the gains do not move with θ."""
+    n = par.n
+    E = jnp.eye(n, dtype=jnp.result_type(theta))
+    steps = jnp.concatenate([h * E, -h * E])
+    w_K = jax.vmap(lambda d: kalman_innovations(par, spec, theta + d, data, base, gains, cfg))(steps)
+    w_T = jax.vmap(lambda d, K: kalman_innovations(par, spec, theta + d, data, base, Gains(K, gains.L), cfg))(
+        steps, gains_pm.K)
+    psi_K = ((w_K[:n] - w_K[n:]) / (2.0 * h)).reshape(n, -1)
+    psi = ((w_T[:n] - w_T[n:]) / (2.0 * h)).reshape(n, -1)
+    return psi_K @ psi.T
 
 
 def pem_cost(par, spec, theta, data, base, gains: Gains, cfg: KalmanConfig = KalmanConfig()):

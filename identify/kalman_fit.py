@@ -70,11 +70,11 @@ from helixjax.model_file import model_from_mobility
 from helixjax.swimmer import BOLTZMANN_J_PER_K
 
 from . import api
-from .kalman import KalmanConfig, check_uniform, kalman_filter_terms, pem_cost, pem_normal_equations
+from .kalman import PEM_FD_STEP, KalmanConfig, check_uniform, kalman_filter_terms, pem_cost, pem_normal_equations, pem_sensitivity
 from .parametrization import base_model, mobility_from_theta, tracked_offset_m
-from .uncertainty import correlation, identifiability_warnings, theta_covariance
+from .uncertainty import correlation, delta_method, identifiability_warnings, theta_covariance
 
-__all__ = ["fit_kalman", "fit_kalman_batch", "with_window_poses", "gauss_newton_decrement", "log_temperatures", "diffusion_ratio", "choose_estimator", "DEFAULT_TEMPERATURE_K"]
+__all__ = ["fit_kalman", "fit_kalman_batch", "gain_aware_covariances", "with_window_poses", "gauss_newton_decrement", "log_temperatures", "diffusion_ratio", "choose_estimator", "DEFAULT_TEMPERATURE_K"]
 
 DEFAULT_TEMPERATURE_K = 293.15
 
@@ -138,6 +138,50 @@ def _programs(par, spec, kcfg):
         _PROGRAMS[key] = (jit_fast_compile(jax.vmap(filt)), jit_fast_compile(jax.vmap(normal)),
                           jit_fast_compile(jax.vmap(cost)))
     return _PROGRAMS[key]
+
+
+def _sensitivity_program(par, spec, kcfg):
+    """Compiled :func:`.kalman.pem_sensitivity` (one log)."""
+    key = ("sensitivity", par, spec, kcfg)
+    if key not in _PROGRAMS:
+        _PROGRAMS[key] = jit_fast_compile(lambda th, data, base, g, gpm: pem_sensitivity(par, spec, th, data, base, g, gpm,
+                                                                                         kcfg))
+    return _PROGRAMS[key]
+
+
+def gain_aware_covariances(par, spec, kcfg, th, datas, bases, T, ltf, gains, H, h=PEM_FD_STEP):
+    """Per log b of a batch: Σ_θ = A⁻¹ H A⁻ᵀ (B, n, n, NaN rows for unidentified coordinates),
+    the asymptotic covariance of the estimating equation the fit solves
+    (:func:`.kalman.pem_sensitivity`: A the derivative of the frozen-gain gradient with the
+    gains following θ), against H⁻¹ — what the frozen-gain Gauss–Newton information says.
+
+    With the gains frozen a change of θ cannot be absorbed by the filter's corrections, so ψ_K
+    overstates how the innovations respond to θ wherever θ also moves the gains (the process
+    noise Q = 2 k_B T M dt: C11 sets the axial diffusion and the roll locking).  Measured on a
+    60 s log of a micro swimmer we did not design (docs/identify.md): C11 SE 0.57 % → 0.86 %
+    (its error 3.06 %: 5.4 → 3.6 SE), C13 5.0 % → 27 %, C33 1.0 % → 3.9 % (shooting: 2.0, 5.3,
+    0.75 %).  Opt-in (``fit_kalman(..., covariance="gain_aware")``): 2n filter runs per log (the
+    gains at θ̂ ± h e_j) and 4n frozen-gain innovation runs, not yet checked for coverage."""
+    filt = _programs(par, spec, kcfg)[0]
+    sens = _sensitivity_program(par, spec, kcfg)
+    B, n = th.shape
+    covs = []
+    E = np.eye(n)
+    for b in range(B):
+        pts = np.concatenate([th[b] + h * E, th[b] - h * E])
+        d_b, base_b = _index(datas, b), _index(bases, b)
+        gpm = filt(jnp.asarray(pts), _repeat(d_b, 2 * n), _repeat(base_b, 2 * n),
+                   jnp.broadcast_to(T[b], (2 * n,) + T.shape[1:]), jnp.broadcast_to(jnp.asarray(ltf)[b], (2 * n,)))[1]
+        one = lambda tree: jax.tree_util.tree_map(lambda x: x[0], tree)  # noqa: E731
+        A = np.asarray(sens(jnp.asarray(th[b]), one(d_b), one(base_b), one(_index(gains, b)), gpm))
+        Hb = 0.5 * (H[b] + H[b].T)
+        _, ident, _ = theta_covariance(Hb, 1.0)
+        c = np.full((n, n), np.nan)
+        i = np.flatnonzero(ident)
+        Ai = np.linalg.pinv(A[np.ix_(i, i)], rcond=1e-12)
+        c[np.ix_(i, i)] = Ai @ Hb[np.ix_(i, i)] @ Ai.T
+        covs.append(0.5 * (c + c.T))
+    return np.stack(covs)
 
 
 def _repeat(tree, B):
@@ -442,9 +486,12 @@ def _kalman_core(par, spec, kcfg, th, datas, bases, T, ltf, *, diffusion, kw):
 
 
 def fit_kalman(logs, config: api.FitConfig = api.FitConfig(), *, start=None, fit_temperature=False,
-               kalman_config: KalmanConfig = KalmanConfig(), max_iter=50, tol=1e-2) -> api.FitResult:
+               kalman_config: KalmanConfig = KalmanConfig(), max_iter=50, tol=1e-2, covariance="frozen") -> api.FitResult:
     """Kalman-filter maximum-likelihood fit (module docstring).  ``start`` — a shooting
-    :class:`.api.FitResult` to start from (default: run :func:`.api.fit_logs`)."""
+    :class:`.api.FitResult` to start from (default: run :func:`.api.fit_logs`); ``covariance`` —
+    "frozen" ((JᵀJ)⁻¹, step 5) or "gain_aware" (:func:`gain_aware_covariances`)."""
+    if covariance not in ("frozen", "gain_aware"):
+        raise ValueError(f"fit_kalman: covariance must be 'frozen' or 'gain_aware'; got {covariance!r}")
     t_wall = time.perf_counter()
     if start is None:
         start = api.fit_logs(logs, config)
@@ -492,6 +539,9 @@ def fit_kalman(logs, config: api.FitConfig = api.FitConfig(), *, start=None, fit
         bar.close()
     reason = reasons[0]
     base = jax.tree_util.tree_map(lambda x: x[0], base1)
+    cov_ga = None
+    if covariance == "gain_aware":
+        cov_ga = gain_aware_covariances(par, spec, kalman_config, th, d1, base1, T1, jnp.full(1, ltf), gains, H)[0]
     nll, g, H = float(nll[0]), g[0], 0.5 * (H[0] + H[0].T)
     # the filter's consistency check: the whitened innovations' mean square (≈ 1 when the
     # predicted S_k — tracking noise + propagated diffusion — matches the scatter seen)
@@ -499,6 +549,11 @@ def fit_kalman(logs, config: api.FitConfig = api.FitConfig(), *, start=None, fit
     cov, ident, ev = theta_covariance(H, 1.0)
     theta = th[0]
     names, v, G = api._physical_and_jacobian(par, theta, base, knowns)
+    std_frozen = None
+    if cov_ga is not None:  # reported; the frozen-gain one kept in the quality record
+        sd = np.sqrt(np.clip(np.diag(delta_method(np.nan_to_num(G), cov, ident)), 0, None))
+        std_frozen = {nm: float(sd[i]) for i, nm in enumerate(names) if nm in ("C11", "C13", "C33", "D11")}
+        cov = cov_ga
     vals = dict(zip(names, (float(x) for x in v)))
     f_op, B0 = api.operating_point(logs)
     warnings = []
@@ -523,7 +578,8 @@ def fit_kalman(logs, config: api.FitConfig = api.FitConfig(), *, start=None, fit
     quality = dict(start.quality)
     quality.update(estimator="kalman", converged=converged, stop=reason, kalman_iterations=iters, nll=nll,
                    gauss_newton_decrement=decrement, remaining_step_headline_se=remaining_se,
-                   diffusion_block=diffusion, whitened_innovation_variance=nis,
+                   diffusion_block=diffusion, whitened_innovation_variance=nis, covariance=covariance,
+                   std_frozen_gains=std_frozen,
                    nll_shooting_start=nll0, gradient_norm=float(np.linalg.norm(g)),
                    temperature_K=[float(t) for t in T_used], temperature_fitted=bool(fit_temperature),
                    temperature_std_K=T_std, sigma_position_m=float(sig[0]), sigma_angle_rad=float(sig[1]),
@@ -548,7 +604,7 @@ def fit_kalman(logs, config: api.FitConfig = api.FitConfig(), *, start=None, fit
 
 
 def fit_kalman_batch(datas, par, spec, base, temperature_K, *, kalman_config: KalmanConfig = KalmanConfig(),
-                     theta0=None, poses=None, diffusion=True, max_iter=50, max_step=0.5, tol=1e-2):
+                     theta0=None, poses=None, diffusion=True, max_iter=50, max_step=0.5, tol=1e-2, gain_aware=False):
     """Fit a batch of logs of identical window layout (leading batch axis B on ``datas``' leaves)
     with the vmapped prediction-error programs of :func:`fit_kalman`; θ per log, temperature held
     (``temperature_K`` (N,) per window, shared by the batch).  ``base`` — the shared starting
@@ -561,15 +617,18 @@ def fit_kalman_batch(datas, par, spec, base, temperature_K, *, kalman_config: Ka
 
     Returns (θ (B, n), covariance of θ (B, n, n) — (JᵀJ)⁻¹ of the whitened innovations, NaN rows
     for unidentified coordinates —, NLL (B,), stop reasons, per-log base models (batched
-    BaseModel: θ[b] is relative to entry b))."""
+    BaseModel: θ[b] is relative to entry b), ``gain_aware``: the :func:`gain_aware_covariances`
+    (B, n, n), else None)."""
     B = datas.mask.shape[0]
     th = np.zeros((B, par.n)) if theta0 is None else np.array(theta0, dtype=float)
     if poses is not None:
         datas = with_window_poses(datas, poses)
     T = jnp.broadcast_to(jnp.asarray(temperature_K), (B,) + jnp.shape(temperature_K))
     kw = dict(max_iter=max_iter, max_step=max_step, tol=tol)
-    th, nll, _, (_, _, H), _, reasons, bases, _, _ = _kalman_core(
+    th, nll, gains, (_, _, H), _, reasons, bases, _, _ = _kalman_core(
         par, spec, kalman_config, th, datas, _repeat(_one(base), B), T, jnp.zeros(B),
         diffusion=bool(diffusion and np.all(np.asarray(temperature_K) > 0)), kw=kw)
     covs = np.stack([theta_covariance(0.5 * (H[b] + H[b].T), 1.0)[0] for b in range(B)])
-    return th, covs, nll, reasons, bases
+    covs_ga = gain_aware_covariances(par, spec, kalman_config, th, datas, bases, T, jnp.zeros(B), gains, H) \
+        if gain_aware else None
+    return th, covs, nll, reasons, bases, covs_ga

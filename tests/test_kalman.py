@@ -147,6 +147,31 @@ def test_frozen_gain_innovations_reproduce_the_filter_and_its_normal_equations(s
     assert float(g @ d) == pytest.approx(float(fd), rel=1e-5)
 
 
+def test_gain_aware_sensitivity_is_the_derivative_of_the_estimating_equation(shm_problem):
+    """pem_sensitivity: with the gains held at θ̂ (``gains_pm`` = θ̂'s) A is the Gauss–Newton
+    H = JᵀJ to rounding; with the filter's own gains at θ̂ ± h e_j (process noise of the size of
+    the tracking noise) it differs from H — the gains move with θ — and stays finite."""
+    from helixjax.identify.kalman import Gains, pem_sensitivity
+
+    par, base, data, spec, th, _ = shm_problem
+    T = jnp.full(spec.n_windows, 1.0e12)  # process noise ~ tracking noise: the gains move with θ
+    filt = jit_fast_compile(lambda t: kalman_filter_terms(par, spec, t, data, base, T)[1])
+    gains = filt(th)
+    _, _, H = jit_fast_compile(lambda t, gn: pem_normal_equations(par, spec, t, data, base, gn))(th, gains)
+    n, h = par.n, 1e-5
+    E = np.eye(n)
+    held = Gains(*(jnp.broadcast_to(x, (2 * n,) + x.shape) for x in gains))
+    sens = jit_fast_compile(lambda t, g, gpm: pem_sensitivity(par, spec, t, data, base, g, gpm))
+    np.testing.assert_allclose(np.asarray(sens(th, gains, held)), np.asarray(H), rtol=1e-9,
+                               atol=1e-9 * float(np.abs(np.asarray(H)).max()))
+    pts = [th + h * E[j] for j in range(n)] + [th - h * E[j] for j in range(n)]
+    gl = [filt(p) for p in pts]
+    moving = Gains(jnp.stack([g.K for g in gl]), jnp.stack([g.L for g in gl]))
+    A = np.asarray(sens(th, gains, moving))
+    assert not np.allclose(A, np.asarray(H), rtol=1e-3)  # the gains do move
+    assert np.all(np.isfinite(A))
+
+
 def test_kalman_fit_reduces_to_the_shooting_fit_when_diffusion_is_negligible():
     """shm (cm scale): Brownian motion on and 5 % lost frames, but the thermal spread is ~1e-6 of
     the tracking noise — the prediction-error fit must land on the shooting fit's estimate (well
@@ -208,10 +233,10 @@ def test_kalman_batch_with_its_diffusion_stage_equals_the_loop_over_logs(shm_pro
     datas = jax.tree_util.tree_map(lambda *a: jnp.stack(a), data, data2)
     T = jnp.full(spec.n_windows, 293.15)
     kw = dict(diffusion=True, max_iter=8)
-    th_b, cov_b, nll_b, _, bases_b = fit_kalman_batch(datas, par, spec, base, T, **kw)
+    th_b, cov_b, nll_b, _, bases_b, _ = fit_kalman_batch(datas, par, spec, base, T, **kw)
     for b in range(2):
         one = jax.tree_util.tree_map(lambda x: x[b:b + 1], datas)
-        th_1, cov_1, nll_1, _, bases_1 = fit_kalman_batch(one, par, spec, base, T, **kw)
+        th_1, cov_1, nll_1, _, bases_1, _ = fit_kalman_batch(one, par, spec, base, T, **kw)
         np.testing.assert_allclose(th_b[b], th_1[0], rtol=1e-5, atol=1e-7)
         np.testing.assert_allclose(nll_b[b], nll_1[0], rtol=1e-9)
         np.testing.assert_allclose(np.asarray(bases_b.L0[b]), np.asarray(bases_1.L0[0]), rtol=1e-6, atol=1e-9)
