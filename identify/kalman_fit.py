@@ -45,7 +45,10 @@
    over the identified coordinates (:func:`.uncertainty.theta_covariance`; the prior left out of
    the information, so weakly determined coordinates keep their large errors); physical values by
    the delta method (G = ∂v/∂θ).  The information the *variance* S_k(θ) carries about θ (the
-   diffusion ∝ k_B T M) is left out: the intervals are, if anything, conservative.
+   diffusion ∝ k_B T M) is left out.  This (JᵀJ)⁻¹ holds the gains fixed; where θ also moves
+   the gains it overstates the information (measured: C11 over-confident at 30× the abf
+   diffusion and on 60 s logs of micro swimmers, docs/identify.md) — ``covariance="gain_aware"``
+   gives A⁻¹ H A⁻ᵀ with the gains following θ (:func:`gain_aware_covariances`).
 
 ``fit_temperature``: the log temperature factor is profiled (bounded Brent on the filter NLL
 at θ̂, standard error from its curvature), then θ is refitted at that temperature.

@@ -35,7 +35,7 @@ def _linear_filter_nll(x0, P0, F, Q, H, ys, mask):
 
 def _exact_nll(x0, P0, F, Q, H, ys, mask):
     """−log p(y_observed) of the stacked Gaussian (dense covariance), the reference."""
-    n, K = len(x0), ys.shape[0]
+    K = ys.shape[0]
     Fk = [np.linalg.matrix_power(F, k) for k in range(K)]
     mean = np.concatenate([H @ Fk[k] @ x0 for k in range(K)])
     m = H.shape[0]
