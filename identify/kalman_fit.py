@@ -77,7 +77,7 @@ from .kalman import PEM_FD_STEP, KalmanConfig, check_uniform, kalman_filter_term
 from .parametrization import base_model, mobility_from_theta, tracked_offset_m
 from .uncertainty import correlation, delta_method, identifiability_warnings, theta_covariance
 
-__all__ = ["fit_kalman", "fit_kalman_batch", "gain_aware_covariances", "with_window_poses", "gauss_newton_decrement", "log_temperatures", "diffusion_ratio", "choose_estimator", "DEFAULT_TEMPERATURE_K"]
+__all__ = ["fit_kalman", "fit_kalman_batch", "gain_aware_covariances", "disagreement_warnings", "with_window_poses", "gauss_newton_decrement", "log_temperatures", "diffusion_ratio", "choose_estimator", "DEFAULT_TEMPERATURE_K"]
 
 DEFAULT_TEMPERATURE_K = 293.15
 
@@ -488,6 +488,28 @@ def _kalman_core(par, spec, kcfg, th, datas, bases, T, ltf, *, diffusion, kw):
     return th, nll, gains, neq, iters, reasons, bases, nll0, infos
 
 
+DISAGREE_SE = 2.0  # Kalman − shooting of a headline value, in the shooting fit's standard errors
+
+
+def disagreement_warnings(values, shooting, names=("C11", "C13", "C33"), limit=DISAGREE_SE):
+    """Warnings where the Kalman estimate ``values`` and the converged shooting fit ``shooting`` (a
+    :class:`.api.FitResult`) differ by more than ``limit`` of the shooting standard error.  Both
+    estimators are consistent, and the shooting bars (σ re-estimated from residuals that carry the
+    diffusion) are wide, so a larger gap says one fit went wrong: measured at 30× the abf diffusion
+    (docs/identify.md), the Kalman C11 ran +29 … +912 % off on 7 of 20 logs, with too-narrow bars
+    on 6, while the shooting fit stayed within 2 SE on every one."""
+    if not (shooting.quality or {}).get("converged"):
+        return []
+    out = []
+    for n in names:
+        s, a, b = shooting.std.get(n), values.get(n), shooting.values.get(n)
+        if s and a is not None and b is not None and abs(a - b) > limit * s:
+            out.append(f"{n}: the Kalman fit ({a:.4g}) and the shooting fit ({b:.4g}) differ by "
+                       f"{abs(a - b) / s:.1f} of the shooting fit's standard errors — the filter may have lost "
+                       "the drift's information (strong diffusion); compare fit.shooting, or use --estimator shooting")
+    return out
+
+
 def fit_kalman(logs, config: api.FitConfig = api.FitConfig(), *, start=None, fit_temperature=False,
                kalman_config: KalmanConfig = KalmanConfig(), max_iter=50, tol=1e-2, covariance="frozen") -> api.FitResult:
     """Kalman-filter maximum-likelihood fit (module docstring).  ``start`` — a shooting
@@ -566,6 +588,7 @@ def fit_kalman(logs, config: api.FitConfig = api.FitConfig(), *, start=None, fit
     head = [i for i, n in enumerate(names) if n in ("C11", "C13", "C33", "D11", "A11", "A22_A33", "lever_arm_m")]
     warnings += identifiability_warnings([names[i] for i in head], [vals[names[i]] for i in head], std_arr[head],
                                          corr[np.ix_(head, head)], free=par.free)
+    warnings += disagreement_warnings(vals, start)
     T_used = temps * math.exp(ltf)
     T_std = [float(t * ltf_std) for t in T_used] if fit_temperature and np.isfinite(ltf_std) else None
     decrement = gauss_newton_decrement(H, g)

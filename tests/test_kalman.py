@@ -241,3 +241,19 @@ def test_kalman_batch_with_its_diffusion_stage_equals_the_loop_over_logs(shm_pro
         np.testing.assert_allclose(nll_b[b], nll_1[0], rtol=1e-9)
         np.testing.assert_allclose(np.asarray(bases_b.L0[b]), np.asarray(bases_1.L0[0]), rtol=1e-6, atol=1e-9)
     assert not np.allclose(np.asarray(bases_b.L0[0]), np.asarray(bases_b.L0[1]))  # each log re-based on its own
+
+
+def test_disagreement_with_the_shooting_fit_is_warned_in_its_standard_errors():
+    """A Kalman headline value more than 2 shooting SE from the converged shooting fit is named in
+    a warning; within 2 SE, or against an unconverged shooting fit (no reference), nothing."""
+    from types import SimpleNamespace
+
+    from helixjax.identify.kalman_fit import disagreement_warnings
+
+    shoot = SimpleNamespace(values={"C11": 100.0, "C13": -5.0, "C33": 10.0}, std={"C11": 2.0, "C13": 1.0, "C33": None},
+                            quality={"converged": True})
+    w = disagreement_warnings({"C11": 104.5, "C13": -6.5, "C33": 99.0}, shoot)
+    assert len(w) == 1 and w[0].startswith("C11") and "2.2 of the shooting fit's standard errors" in w[0]
+    assert disagreement_warnings({"C11": 103.9, "C13": -5.0, "C33": 10.0}, shoot) == []
+    shoot.quality["converged"] = False
+    assert disagreement_warnings({"C11": 150.0}, shoot) == []
