@@ -58,6 +58,7 @@ def main():
     ap.add_argument("--skip-default", action="store_true")
     ap.add_argument("--skip-cost", action="store_true")
     ap.add_argument("--reverse-gradient", action="store_true", help="also time the full NLL's reverse-mode gradient")
+    ap.add_argument("--skip-kalman", action="store_true", help="coverage of the shooting fit only")
     ap.add_argument("--dump", metavar="JSON", help="write the coverage rows' per-log values, z and stop reasons here")
     args = ap.parse_args()
     import jax
@@ -153,14 +154,20 @@ def main():
                                                              return_poses=True)
             t1 = time.perf_counter()
             T = jnp.full(spec.n_windows, float(p.temperature_K) * tf)
-            th_k, cov_k, _, reasons, bases_k, cov_kg = fit_kalman_batch(datas, par, spec, base, T, theta0=th_s, poses=poses,
-                                                                        gain_aware=True)
+            if args.skip_kalman:
+                th_k = cov_k = cov_kg = None
+                reasons, bases_k = [], base
+            else:
+                th_k, cov_k, _, reasons, bases_k, cov_kg = fit_kalman_batch(datas, par, spec, base, T, theta0=th_s,
+                                                                            poses=poses, gain_aware=True)
             t2 = time.perf_counter()
             base_k = lambda b: jax.tree_util.tree_map(lambda x: x[b], bases_k)  # noqa: E731
             for nm, th_b, covf, base_b in (("shooting", th_s, lambda b: theta_covariance(
                     Ss[b], std_s[b][0] ** 2 / theta_covariance(Ss[b], 1.0)[0][0, 0])[0], lambda b: base),
                                            ("kalman", th_k, lambda b: cov_k[b], base_k),
                                            ("kalman_gain_aware_se", th_k, lambda b: cov_kg[b], base_k)):
+                if th_b is None:
+                    continue
                 zs = {n: [] for n in HEAD}
                 rels = {n: [] for n in HEAD}
                 for b in range(args.seeds):
