@@ -175,8 +175,7 @@ def gain_aware_covariances(par, spec, kcfg, th, datas, bases, T, ltf, gains, H, 
         d_b, base_b = _index(datas, b), _index(bases, b)
         gpm = filt(jnp.asarray(pts), _repeat(d_b, 2 * n), _repeat(base_b, 2 * n),
                    jnp.broadcast_to(T[b], (2 * n,) + T.shape[1:]), jnp.broadcast_to(jnp.asarray(ltf)[b], (2 * n,)))[1]
-        one = lambda tree: jax.tree_util.tree_map(lambda x: x[0], tree)  # noqa: E731
-        A = np.asarray(sens(jnp.asarray(th[b]), one(d_b), one(base_b), one(_index(gains, b)), gpm))
+        A = np.asarray(sens(jnp.asarray(th[b]), _entry(datas, b), _entry(bases, b), _entry(gains, b), gpm))
         Hb = 0.5 * (H[b] + H[b].T)
         _, ident, _ = theta_covariance(Hb, 1.0)
         c = np.full((n, n), np.nan)
@@ -200,6 +199,11 @@ def _one(base):
 def _index(tree, b):
     """Entry ``b`` of a batched pytree, keeping a batch axis of 1."""
     return jax.tree_util.tree_map(lambda x: x[b:b + 1], tree)
+
+
+def _entry(tree, b=0):
+    """Entry ``b`` of a batched pytree, without the batch axis."""
+    return jax.tree_util.tree_map(lambda x: x[b], tree)
 
 
 def _damped_step(H, g, lam, max_step):
@@ -436,7 +440,7 @@ def _diffusion_stage(par, spec, kcfg, filt, th, H, d1, base1, T1):
     th = np.where(weak[None], 0.0, th)
     spec_d, d_d, T_d = _window_subset(spec, d1, T1, DIFFUSION_WINDOWS)
     th, n_eval = _diffusion_block(_programs(par, spec_d, kcfg)[0], th, weak, d_d, base1, T_d, 0.0)
-    base = jax.tree_util.tree_map(lambda x: x[0], base1)
+    base = _entry(base1)
     mu_ref, ell_scale = float(base.reference_viscosity_Pa_s), float(base.ell_scale_m)
     M1 = np.asarray(mobility_from_theta(par, jnp.asarray(th[0]), base))
     ell = float(np.asarray(tracked_offset_m(par, jnp.asarray(th[0]), base)))
@@ -563,7 +567,7 @@ def fit_kalman(logs, config: api.FitConfig = api.FitConfig(), *, start=None, fit
     if bar is not None:
         bar.close()
     reason = reasons[0]
-    base = jax.tree_util.tree_map(lambda x: x[0], base1)
+    base = _entry(base1)
     cov_ga = None
     if covariance == "gain_aware":
         cov_ga = gain_aware_covariances(par, spec, kalman_config, th, d1, base1, T1, jnp.full(1, ltf), gains, H)[0]
