@@ -40,6 +40,7 @@ import numpy as np
 import jax
 import jax.numpy as jnp
 
+from helixjax import kernels as kc
 from helixjax.fields import FieldTable, RotatingField, field_and_rate_at, field_at, rotation_basis
 
 __all__ = [
@@ -51,6 +52,9 @@ __all__ = [
     "voltages_V",
     "field_and_rate",
     "apply_limits",
+    "limit_components",
+    "field_table_and_rate",
+    "frame_log",
     "limited_field_fn",
     "check_field_program",
     "AXIS_NAMES",
@@ -181,6 +185,33 @@ def field_and_rate(field_fn: Callable, command, t_s):
     return jax.jvp(lambda tt: field_fn(command, tt), (t,), (jnp.ones_like(t),))
 
 
+def limit_components(coils: HelmholtzCoils, B_world_T, dB_dt_T_s, *, smooth=False, temperature=0.02):
+    """:func:`apply_limits` in component form: ``B_world_T``, ``dB_dt_T_s`` are 3-tuples of
+    equal-shape arrays (helixjax.kernels).  Returns ``(B_applied, CoilLog)`` with the applied
+    field a 3-tuple and the log's currents and voltages 3-tuples."""
+    k, R, L = coils.coil_constant_T_per_A, coils.resistance_ohm, coils.inductance_H
+    I = tuple(B_world_T[i] / k[i] for i in range(3))
+    U = tuple(R[i] * I[i] + L[i] * (dB_dt_T_s[i] / k[i]) for i in range(3))
+    ratios = [jnp.abs(I[i]) / coils.current_limit_A[i] for i in range(3)]
+    ratios += [jnp.abs(U[i]) / coils.voltage_limit_V[i] for i in range(3)]
+    r_max = ratios[0]
+    for r in ratios[1:]:
+        r_max = jnp.maximum(r_max, r)
+    if smooth:
+        tau = float(temperature)
+        top = jnp.maximum(r_max, 1.0)  # τ·logsumexp({1, r_i}/τ), shifted by its largest term
+        acc = jnp.exp((1.0 - top) / tau)
+        for r in ratios:
+            acc = acc + jnp.exp((r - top) / tau)
+        denom = top + tau * jnp.log(acc)
+    else:
+        denom = jnp.maximum(1.0, r_max)
+    scale = 1.0 / denom
+    log = CoilLog(scale=scale, saturated=r_max > 1.0, max_ratio=r_max,
+                  current_A=tuple(i * scale for i in I), voltage_V=tuple(u * scale for u in U))
+    return tuple(b * scale for b in B_world_T), log
+
+
 def apply_limits(coils: HelmholtzCoils, B_world_T, dB_dt_T_s, *, smooth=False, temperature=0.02):
     """Scale the requested field uniformly so every coil current and voltage is in limits.
 
@@ -189,24 +220,31 @@ def apply_limits(coils: HelmholtzCoils, B_world_T, dB_dt_T_s, *, smooth=False, t
     is kept.  ``smooth=True``: r_max → τ·logsumexp({1, r_i}/τ) (τ = ``temperature``), an
     upper bound, so the limits hold and σ is smooth (for gradients).  NaN-free for any
     finite input, including B = 0 (σ = 1).  ``saturated`` is r_max > 1 (never smoothed).
+    ``B_world_T``, ``dB_dt_T_s``: (3[, ...]) arrays.
     """
-    B = jnp.asarray(B_world_T)
-    dB = jnp.asarray(dB_dt_T_s)
-    I = currents_A(coils, B)
-    U = voltages_V(coils, I, currents_A(coils, dB))
-    rI = jnp.abs(I) / _col(coils.current_limit_A, I)
-    rU = jnp.abs(U) / _col(coils.voltage_limit_V, U)
-    ratios = jnp.concatenate([rI, rU], axis=0)  # (6, ...)
-    r_max = jnp.max(ratios, axis=0)
-    if smooth:
-        tau = float(temperature)
-        stacked = jnp.concatenate([jnp.ones_like(ratios[:1]), ratios], axis=0)
-        denom = tau * jax.nn.logsumexp(stacked / tau, axis=0)
-    else:
-        denom = jnp.maximum(1.0, r_max)
-    scale = 1.0 / denom
-    log = CoilLog(scale=scale, saturated=r_max > 1.0, max_ratio=r_max, current_A=I * scale, voltage_V=U * scale)
-    return B * scale, log
+    B, log = limit_components(coils, tuple(jnp.asarray(B_world_T)), tuple(jnp.asarray(dB_dt_T_s)), smooth=smooth,
+                              temperature=temperature)
+    st = kc.stack_by_sum
+    return st(B), log._replace(current_A=st(log.current_A), voltage_V=st(log.voltage_V))
+
+
+def field_table_and_rate(field_fn: Callable, command, ts_s):
+    """(B, dB/dt) of a field program at the times ``ts_s`` (nodes,) as 3-tuples of arrays
+    (nodes[, ...]) (T, T/s): the program's own table where it has one
+    (``field_fn.table_and_rate``), else :func:`field_and_rate` mapped over the times."""
+    own = getattr(field_fn, "table_and_rate", None)
+    if own is not None:
+        return own(command, ts_s)
+    B, dB = jax.vmap(lambda t: field_and_rate(field_fn, command, t))(jnp.asarray(ts_s))
+    return tuple(B[:, i] for i in range(3)), tuple(dB[:, i] for i in range(3))
+
+
+def frame_log(log: CoilLog, node=0):
+    """The coil entries of a closed-loop frame log (currents, voltages, saturation and scale at
+    one node of a frame table from :func:`limit_components`)."""
+    at = lambda a: a[node]  # noqa: E731
+    return dict(current_A=jnp.stack([at(c) for c in log.current_A]), voltage_V=jnp.stack([at(c) for c in log.voltage_V]),
+                coil_saturated=at(log.saturated), coil_scale=at(log.scale))
 
 
 def limited_field_fn(field_fn: Callable = field_at, coils: HelmholtzCoils | None = None, *, smooth=False,
@@ -214,7 +252,10 @@ def limited_field_fn(field_fn: Callable = field_at, coils: HelmholtzCoils | None
     """Wrap ``field_fn(command, t)`` so the coils' limits are applied at every instant.
 
     The result is a ``field_fn`` for :func:`helixjax.rollout.rollout` (pass the same
-    function object every call so jit does not recompile).  dB/dt comes from a jvp in t.
+    function object every call so jit does not recompile).  dB/dt comes from the program's
+    closed form or a jvp in t.  Its ``table(command, ts)`` gives the limited field at all the
+    nodes of a frame at once (3-tuple of (nodes[, N]) arrays) and the coil log at the first
+    node (:func:`frame_log`): the rollout's frame table, and the coil log from the same evaluation.
     """
     coils = default_coils() if coils is None else coils
 
@@ -222,6 +263,12 @@ def limited_field_fn(field_fn: Callable = field_at, coils: HelmholtzCoils | None
         B, dB = field_and_rate(field_fn, command, t_s)
         return apply_limits(coils, B, dB, smooth=smooth, temperature=temperature)[0]
 
+    def table(command, ts_s):
+        B, dB = field_table_and_rate(field_fn, command, ts_s)
+        Bl, log = limit_components(coils, B, dB, smooth=smooth, temperature=temperature)
+        return Bl, frame_log(log)
+
+    fn.table = table
     return fn
 
 

@@ -94,6 +94,7 @@ import numpy as np
 import jax
 import jax.numpy as jnp
 
+from helixjax import kernels as kc
 from helixjax.fields import RotatingField, field_at, rotation_basis
 from helixjax.plant import PlantState
 from helixjax.rotations import cross, dot, matrix_to_quat, quat_exp, rotate
@@ -113,6 +114,8 @@ __all__ = [
     "lag_angle_rad",
     "model_field",
     "model_field_at",
+    "model_field_components",
+    "model_field_table",
     "synchronous_quat",
     "rate_controller",
     "synthesis_field_fn",
@@ -301,25 +304,72 @@ def _wobble(cos_c, sin_c, psi):
     return cos_c @ jnp.cos(_HARMONICS * psi) + sin_c @ jnp.sin(_HARMONICS * psi)
 
 
-def _model_field_single(cmd: ModelFieldCommand, t_s):
-    # (the 3 × 3 products are kept: written on scalar components, the node × batch
-    # evaluation under the forward-mode dB/dt compiled to a program ~100× slower)
+def _normalized(v):
+    inv = 1.0 / jnp.sqrt(kc.dot(v, v))
+    return kc.scale(inv, v)
+
+
+def _heading_basis(n):
+    """Kernel form of :func:`helixjax.fields.rotation_basis` (e1 = normalize(ẑ × n), e2 = n × e1;
+    x̂ × n where n is vertical)."""
+    a2 = n[0] * n[0] + n[1] * n[1]
+    vertical = a2 < 1e-20
+    inv = 1.0 / jnp.sqrt(jnp.where(vertical, n[1] * n[1] + n[2] * n[2], a2))
+    zero = jnp.zeros_like(a2)
+    e1 = (jnp.where(vertical, zero, -n[1]) * inv, jnp.where(vertical, -n[2], n[0]) * inv,
+          jnp.where(vertical, n[1], zero) * inv)
+    return e1, kc.cross(n, e1)
+
+
+def model_field_components(cmd: ModelFieldCommand, t_s):
+    """World field (T) of a :class:`ModelFieldCommand` at ``t_s`` as a 3-tuple of arrays.
+
+    Component (kernel) form (helixjax.kernels): pure elementwise arithmetic, so the command's
+    leaves may carry any trailing batch axes and ``t_s`` any shape broadcasting against them
+    (e.g. ``(nodes, 1)`` against a batch ``(N,)``: a whole frame's table in one fused loop).
+    The algebra of the module docstring, part 2: the mean axis predicted along ω_s, the planned
+    wobble δ(ψ), the magnet frame R_M = (x, y_M, z_M) at ψ = φ_k + 2πf (t − t_k) − α, the 2 × 2
+    torque solve and the field B = R_M (−T_z/m, B_m, T_x/m).
+    """
+    U = kc.unstack
     tau = (t_s - cmd.t0_s) * cmd.predict
-    rot = quat_exp(tau * cmd.omega_steer_rad_s)
-    x_mean = _normalize(rotate(rot, cmd.axis))
+    rot = kc.quat_exp(kc.scale(tau, U(cmd.omega_steer_rad_s)))
+    x_mean = _normalized(kc.rotate(rot, U(cmd.axis)))
     psi = cmd.phase0_rad + TWO_PI * cmd.freq_Hz * (t_s - cmd.t0_s) - cmd.lag_rad
-    delta = rotate(rot, _wobble(cmd.wobble_cos, cmd.wobble_sin, psi))
-    x = _normalize(x_mean + cross(delta, x_mean))
-    g = rotate(rot, cmd.torque_steer_N_m)
-    g = g - dot(g, x) * x
-    R, _, _ = _magnet_frame(x, psi)
-    Tx, Tz, _ = _torques(R, g, cmd.spin_rad_s, cmd.mobility_C, cmd.coupling_DT, cmd.force_N, cmd.torque_N_m)
+    c1, s1 = jnp.cos(psi), jnp.sin(psi)
+    c2, s2 = c1 * c1 - s1 * s1, 2.0 * s1 * c1
+    wc, ws = cmd.wobble_cos, cmd.wobble_sin
+    delta = kc.rotate(rot, tuple(wc[i, 0] * c1 + wc[i, 1] * c2 + ws[i, 0] * s1 + ws[i, 1] * s2 for i in range(3)))
+    x = _normalized(kc.add(x_mean, kc.cross(delta, x_mean)))
+    g = kc.rotate(rot, U(cmd.torque_steer_N_m))
+    g = kc.axpy(-kc.dot(g, x), x, g)
+    e1, e2 = _heading_basis(x)
+    yM = tuple(c1 * a + s1 * b for a, b in zip(e1, e2))
+    zM = kc.cross(x, yM)
+
+    def to_magnet(w):  # R_Mᵀ w
+        return kc.dot(x, w), kc.dot(yM, w), kc.dot(zM, w)
+
+    C, DT = cmd.mobility_C, cmd.coupling_DT
+    d = kc.add(kc.matvec(C, to_magnet(U(cmd.torque_N_m))), kc.matvec(DT, to_magnet(U(cmd.force_N))))
+    rx = cmd.spin_rad_s - d[0]  # axial rate to make
+    rz = 2.0 * kc.dot(g, zM) - d[2]  # rate along z_M to make
+    c11, c13, c31, c33 = C[0, 0], C[0, 2], C[2, 0], C[2, 2]
+    inv_det = 1.0 / (c11 * c33 - c13 * c31)
+    Tx = (c33 * rx - c13 * rz) * inv_det
+    Tz = (c11 * rz - c31 * rx) * inv_det
     m = cmd.moment_A_m2
     Bx, Bz = -Tz / m, Tx / m
     B0 = cmd.amplitude_T
     kappa = 0.2
-    By2 = _smooth_max(B0**2 - Bx**2 - Bz**2, (kappa * B0) ** 2, 0.02 * B0**2)
-    return R @ jnp.stack([Bx, jnp.sqrt(By2), Bz])
+    By = jnp.sqrt(_smooth_max(B0 * B0 - Bx * Bx - Bz * Bz, (kappa * B0) ** 2, 0.02 * B0 * B0))
+    return tuple(x[i] * Bx + yM[i] * By + zM[i] * Bz for i in range(3))
+
+
+def _model_field_single(cmd: ModelFieldCommand, t_s):
+    # stacked by a sum (kernels.stack_by_sum): under the forward-mode dB/dt a concatenation
+    # of the components compiles on CPU to a program ~10³× slower
+    return kc.stack_by_sum(model_field_components(cmd, t_s))
 
 
 def model_field_at(cmd: ModelFieldCommand, t_s):
@@ -331,8 +381,7 @@ def model_field_at(cmd: ModelFieldCommand, t_s):
 
 
 def model_field_and_rate(cmd: ModelFieldCommand, t_s):
-    """(B, dB/dt) of :func:`model_field_at` (T, T/s): forward mode in t per swimmer (the
-    jvp inside the batch map: ~2.5× cheaper than the jvp of the batched evaluation)."""
+    """(B, dB/dt) of :func:`model_field_at` (T, T/s): forward mode in t per swimmer."""
     t = jnp.asarray(t_s, dtype=jnp.result_type(float))
 
     def one(c):
@@ -343,7 +392,18 @@ def model_field_and_rate(cmd: ModelFieldCommand, t_s):
     return jax.vmap(one, in_axes=-1, out_axes=-1)(cmd)
 
 
+def model_field_table(cmd: ModelFieldCommand, ts_s):
+    """(B, dB/dt) of :func:`model_field_at` at the times ``ts_s`` (nodes,) as 3-tuples of
+    arrays (nodes[, N]) (T, T/s): the component form over nodes × batch in one elementwise
+    program, dB/dt by forward mode in t (the frame table of :func:`helixjax.rollout.rollout`)."""
+    ts = jnp.asarray(ts_s, dtype=jnp.result_type(float))
+    t = ts.reshape(ts.shape + (1,) * jnp.ndim(cmd.freq_Hz))
+    return jax.jvp(lambda tt: model_field_components(cmd, tt), (t,), (jnp.ones_like(t),))
+
+
 model_field_at.and_rate = model_field_and_rate  # used by coils.field_and_rate
+model_field_at.table_and_rate = model_field_table  # used by coils.limited_field_fn
+model_field_at.table = lambda cmd, ts: (model_field_components(cmd, jnp.reshape(ts, jnp.shape(ts) + (1,) * jnp.ndim(cmd.freq_Hz))), None)  # noqa: E731  (rollout)
 
 
 def model_field(params: SwimmerParams, x_B, freq_Hz, B0_T, Omega_y_rad_s, Omega_z_rad_s, phase_rad, t_s=0.0, *,

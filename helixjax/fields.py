@@ -28,6 +28,7 @@ __all__ = [
     "field_table",
     "field_at",
     "field_and_rate_at",
+    "field_table_and_rate_at",
     "rotation_basis",
 ]
 
@@ -156,6 +157,31 @@ def field_and_rate_at(program, t_s):
     return jax.jvp(lambda tt: field_at(program, tt), (t,), (jnp.ones_like(t),))
 
 
+def field_table_and_rate_at(program, ts_s):
+    """(B, dB/dt) at the times ``ts_s`` (nodes,) as 3-tuples of arrays (nodes[, ...]) (T, T/s).
+
+    A :class:`RotatingField` in closed form with its basis (e1, e2, n) computed once and only
+    cos φ, sin φ per node (the frame table of :func:`helixjax.rollout.rollout`); other
+    programs: :func:`field_and_rate_at` mapped over the times."""
+    ts = jnp.asarray(ts_s, dtype=jnp.result_type(float))
+    if not isinstance(program, RotatingField):
+        B, dB = jax.vmap(lambda t: field_and_rate_at(program, t))(ts)
+        return tuple(B[:, i] for i in range(3)), tuple(dB[:, i] for i in range(3))
+    axis = jnp.asarray(program.axis)
+    n = axis / jnp.sqrt(dot(axis, axis))
+    e1, e2 = rotation_basis(n)
+    scal = jnp.broadcast_shapes(jnp.shape(program.phase0_rad), jnp.shape(program.freq_Hz), jnp.shape(program.amplitude_T),
+                                jnp.shape(program.parallel_T), n.shape[1:])
+    t = ts.reshape(ts.shape + (1,) * len(scal))
+    rate = 2.0 * jnp.pi * program.freq_Hz
+    phase = program.phase0_rad + rate * t
+    c, s = jnp.cos(phase), jnp.sin(phase)
+    A, par = program.amplitude_T, program.parallel_T
+    B = tuple(A * (c * e1[i] + s * e2[i]) + par * n[i] for i in range(3))
+    dB = tuple((A * rate) * (c * e2[i] - s * e1[i]) for i in range(3))
+    return B, dB
+
+
 def field_at(program, t_s):
     """Field B(t) in world coordinates (T), shape (3[, N]) — pure, jit/vmap/grad-safe."""
     if isinstance(program, RotatingField):
@@ -177,3 +203,6 @@ def field_at(program, t_s):
         axis = program.axis[:, i] * (1.0 - w) + program.axis[:, i + 1] * w
         return _compose(phase, lerp(program.amplitude_T), axis, lerp(program.parallel_T))
     raise TypeError(f"field_at: unsupported program type {type(program).__name__}")
+
+
+field_at.table_and_rate = field_table_and_rate_at  # used by control.coils.limited_field_fn

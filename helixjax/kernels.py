@@ -10,10 +10,11 @@ wrap these kernels for the stacked public API, so the algebra exists once.
 
 from __future__ import annotations
 
+import numpy as np
 import jax.numpy as jnp
 
 __all__ = [
-    "unstack", "stack", "add", "sub", "scale", "axpy",
+    "unstack", "stack", "stack_by_sum", "add", "sub", "scale", "axpy",
     "cross", "dot", "quat_mul", "quat_conj", "quat_normalize",
     "rotate", "rotate_inv", "quat_exp", "matvec", "quat_to_rows", "rows_apply", "rows_apply_t",
 ]
@@ -28,6 +29,22 @@ def unstack(a):
 
 def stack(c):
     return jnp.stack(c)
+
+
+def stack_by_sum(c):
+    """The components ``c`` (k arrays, broadcast together) as one (k, ...) array, built by
+    one-hot multiply–add instead of a concatenation.  Equal to ``jnp.stack`` for finite
+    values; use it where the components come from a deep elementwise graph (a forward-mode
+    derivative of a component kernel): XLA:CPU's fusion emitters compile a concatenation
+    fused with such a graph to a program up to ~10³× slower (measured on the model field's
+    dB/dt), a sum of broadcasts to one fused loop."""
+    k = len(c)
+    shape = jnp.broadcast_shapes(*(jnp.shape(x) for x in c))
+    eye = np.eye(k).reshape((k, k) + (1,) * len(shape))
+    out = eye[0] * c[0]
+    for i in range(1, k):
+        out = out + eye[i] * c[i]
+    return out
 
 
 def add(a, b):

@@ -126,7 +126,10 @@ def rollout(
     ``controller(ctrl_state, state, t_s, key) -> (ctrl_state, command, log)``
     is called once per frame for one swimmer (vmapped over a batch).
     ``key`` (a PRNG key) feeds the Brownian noise and the controller.
-    Works under ``jax.jit`` (``config``, ``field_fn`` and ``controller`` static),
+    A ``field_fn`` may carry ``field_fn.table(command, ts) -> (B, log)``: the field at all
+    the nodes ``ts`` of a frame at once (B a 3-tuple of (nodes[, N]) arrays) and a dict
+    (or None) merged into the controller's log of the frame; else ``field_fn`` is mapped
+    over the nodes.  Works under ``jax.jit`` (``config``, ``field_fn`` and ``controller`` static),
     ``jax.vmap`` and ``jax.grad``.
     """
     _validate_config(config)
@@ -174,18 +177,28 @@ def rollout(
     m = 2 if any(c % 1.0 for c in offsets) else 1
     node_idx = tuple(int(round(c * m)) for c in offsets)
 
+    own_table = getattr(field_fn, "table", None)
+
+    def field_table(cmd, ts):
+        """The frame's field at the nodes ``ts`` as 3 arrays (nodes[, N]) and the field's log."""
+        if own_table is not None:  # the program's own table (e.g. all nodes × batch in one program)
+            comps, flog = own_table(cmd, ts)
+        else:
+            tab = jax.vmap(lambda t: field_fn(cmd, t))(ts)  # (nodes, 3[, N])
+            comps, flog = tuple(tab[:, i] for i in range(3)), None
+        return tuple(c.reshape(c.shape + (1,) * (nb + 1 - c.ndim)) for c in comps), flog
+
     def physics(state, t_start, cmd, k):
         # the field planned for the frame: it depends on the command and on time only, so it
         # is evaluated at every node of every substep in one batched call, outside the serial
         # substep loop (the same values as evaluating it inside the steps)
         ts = t_start + (dt / m) * jnp.arange(m * n_sub + max(node_idx) + 1)
-        table = jax.vmap(lambda t: field_fn(cmd, t))(ts)  # (nodes, 3[, N])
-        table = table.reshape(table.shape + (1,) * (nb + 2 - table.ndim))
+        table, flog = field_table(cmd, ts)
         shape = state.position_m.shape[1:]
 
         def sub(i, carry):
             p, q = carry
-            fields = tuple(kc.unstack(jax.lax.dynamic_index_in_dim(table, m * i + j, keepdims=False))
+            fields = tuple(tuple(jax.lax.dynamic_index_in_dim(c, m * i + j, keepdims=False) for c in table)
                            for j in node_idx)
             p, q = step_with_fields(config.integrator, rates_b, p, q, dt, fields)
             if L is not None:
@@ -194,7 +207,7 @@ def rollout(
 
         bc = lambda c: tuple(jnp.broadcast_to(x, shape) for x in kc.unstack(c))  # noqa: E731
         p, q = jax.lax.fori_loop(0, n_sub, sub, (bc(state.position_m), bc(state.quat)))
-        return PlantState(jnp.stack(p), jnp.stack(q))
+        return PlantState(jnp.stack(p), jnp.stack(q)), flog
 
     def frame(carry, k_index):
         state, c, cmd = carry
@@ -204,7 +217,9 @@ def rollout(
         log = None
         if ctrl is not None:
             c, cmd, log = ctrl(c, state, t, k_ctrl)
-        state = physics(state, t, cmd, k_plant)
+        state, flog = physics(state, t, cmd, k_plant)
+        if isinstance(log, dict) and isinstance(flog, dict):
+            log = {**log, **flog}  # the field's own log of the frame (e.g. coil currents at its start)
         return (state, c, cmd), (state, log)
 
     if config.checkpoint in ("physics", "substeps"):

@@ -172,6 +172,7 @@ def rollout(model: WallModel, params: SwimmerParams, state0: PlantState, dt_s: f
     n = state0.position_m.shape[-1]
     key = jax.random.PRNGKey(0) if key is None else key
     keys = jax.random.split(key, n)
+    table = getattr(field_fn, "table", None)  # (helixjax.rollout: a frame table with a log)
 
     def one(prm, p0, q0, c0, k_i):
         def frame(carry, k):
@@ -180,6 +181,9 @@ def rollout(model: WallModel, params: SwimmerParams, state0: PlantState, dt_s: f
             log = None
             if controller is not None:
                 c, cmd, log = controller(c, PlantState(p, q), t, jax.random.fold_in(k_i, k))
+                if isinstance(log, dict) and table is not None:  # the field's own log at the frame start
+                    flog = table(cmd, jnp.reshape(jnp.asarray(t, p.dtype), (1,)))[1]
+                    log = {**log, **flog} if isinstance(flog, dict) else log
 
             def sub(i, cc):
                 pp, qq, g = cc

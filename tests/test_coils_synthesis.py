@@ -335,3 +335,82 @@ def test_field_rate_closed_form_equals_time_derivative(shm):
     h = 1e-6
     fd = (sy.model_field_at(cmd, 1.013 + h) - sy.model_field_at(cmd, 1.013 - h)) / (2 * h)
     np.testing.assert_allclose(dB, fd, rtol=0, atol=1e-7 * float(jnp.max(jnp.abs(dB))))
+
+
+def _model_commands(params, info, n=5):
+    """A batch of model-synthesis commands (trailing axis n) at varied axes and rates, with the
+    weight, a disturbance force and a disturbance torque in the model."""
+    params = params._replace(disturbance_force_N=jnp.array([2e-7, -1e-7, 3e-7]),
+                             disturbance_torque_N_m=jnp.array([1e-10, -2e-10, 1.5e-10]))
+    rng = np.random.default_rng(3)
+    th = rng.uniform(-1.2, 1.2, (2, n))
+    rates = rng.uniform(-0.4, 0.4, (2, n))
+    one = lambda td, ti, oy, oz, ph: sy.model_field(params, axis_from_angles(td, ti), 2.3, info.B0_T, oy, oz, ph, 1.0)  # noqa: E731
+    return jax.vmap(one, out_axes=-1)(th[0], th[1], rates[0], rates[1], jnp.asarray(rng.uniform(0, 6.28, n)))
+
+
+def test_frame_tables_equal_pointwise_field_and_rate(shm):
+    """The frame tables (component form over nodes × batch: model_field_table, the rotating
+    field's closed form, the limited field's table and its coil log) equal the per-time
+    evaluations they replace: B, dB/dt, the limited field and currents/voltages at the first node."""
+    params, info = shm
+    cmd = _model_commands(params, info)
+    ts = 1.0 + 0.004 * jnp.arange(11)
+    B, dB = jax.jit(sy.model_field_table)(cmd, ts)
+    Bp, dBp = jax.vmap(lambda t: sy.model_field_and_rate(cmd, t))(ts)  # (11, 3, 5)
+    np.testing.assert_allclose(np.stack(B, axis=1), Bp, rtol=0, atol=1e-15 * float(jnp.max(jnp.abs(Bp))) + 1e-18)
+    np.testing.assert_allclose(np.stack(dB, axis=1), dBp, rtol=0, atol=1e-13 * float(jnp.max(jnp.abs(dBp))))
+    prog = rotating_field(jnp.array([2.0, 3.5, 1.0]), jnp.array([3e-3, 2e-3, 1e-3]),
+                          jnp.array([[1.0, 0.0, 0.0], [0.2, 0.0, 0.0], [0.3, 1.0, 1e-14]]),
+                          jnp.array([1e-3, -5e-4, 0.0]), jnp.array([0.3, 1.2, 0.0]))
+    B, dB = field_at.table_and_rate(prog, ts)
+    Bp, dBp = jax.vmap(lambda t: cl.field_and_rate(field_at, prog, t))(ts)
+    np.testing.assert_allclose(np.stack(B, axis=1), Bp, rtol=0, atol=1e-17)
+    np.testing.assert_allclose(np.stack(dB, axis=1), dBp, rtol=0, atol=1e-15)
+    # a coil set that saturates part of the frame: limited table == limited field at every node
+    c = cl.default_coils()
+    U0 = cl.apply_limits(c, Bp[0], dBp[0])[1].voltage_V
+    c = c._replace(voltage_limit_V=jnp.full(3, 0.6 * float(jnp.max(jnp.abs(U0)))))
+    for smooth in (False, True):
+        fn = cl.limited_field_fn(field_at, c, smooth=smooth)
+        Bl, log = fn.table(prog, ts)
+        np.testing.assert_allclose(np.stack(Bl, axis=1), jax.vmap(lambda t: fn(prog, t))(ts), rtol=0, atol=1e-17)
+        _, ref = cl.apply_limits(c, Bp[0], dBp[0], smooth=smooth)
+        assert bool(jnp.any(ref.saturated))
+        np.testing.assert_allclose(log["current_A"], ref.current_A, rtol=1e-13, atol=0)
+        np.testing.assert_allclose(log["voltage_V"], ref.voltage_V, rtol=1e-13, atol=0)
+        np.testing.assert_array_equal(log["coil_saturated"], ref.saturated)
+        np.testing.assert_allclose(log["coil_scale"], ref.scale, rtol=1e-14, atol=0)
+
+
+def test_rollout_with_frame_table_equals_pointwise_field(shm):
+    """A closed-loop rollout whose field_fn carries a frame table (model synthesis, coil limits)
+    gives the trajectory and coil log of the same field evaluated node by node."""
+    from helixjax.control import follow as F
+    from helixjax.control.closed_loop import FollowConfig, follow_rollout
+    from helixjax.control import closed_loop as CL
+
+    params, info = shm
+    path = F.make_path("helix")
+    fp = F.default_follow_params(params, info)
+    st = F.initial_states(path, 3, np.random.default_rng(0), delta_theta_i_rad=float(fp.law.delta_theta_i_rad))
+    rcfg = RolloutConfig(dt_s=0.008, substeps=5, n_frames=30)
+    run = lambda: follow_rollout(params, st, fp, path, rcfg, FollowConfig("model"), key=jax.random.PRNGKey(2))  # noqa: E731
+    tr = run()
+    orig = CL.make_follow_controller
+
+    def pointwise(*a, **k):  # the same controller and limited field, without the table hook
+        ctrl, ff = orig(*a, **k)
+        return ctrl, (lambda cmd, t: ff(cmd, t))
+
+    CL.make_follow_controller = pointwise
+    try:
+        tr0 = run()
+    finally:
+        CL.make_follow_controller = orig
+    np.testing.assert_allclose(tr.position_m, tr0.position_m, rtol=0, atol=1e-13)
+    np.testing.assert_allclose(tr.quat, tr0.quat, rtol=0, atol=1e-12)
+    assert "current_A" not in tr0.log  # the pointwise field has no log: the table's is the coil log
+    assert tr.log["current_A"].shape == (30, 3, 3) and tr.log["coil_scale"].shape == (30, 3)
+    c = cl.default_coils()
+    assert np.all(np.abs(np.asarray(tr.log["current_A"])) <= np.asarray(c.current_limit_A)[None, :, None] * (1 + 1e-12))
