@@ -265,8 +265,11 @@ def limited_field_fn(field_fn: Callable = field_at, coils: HelmholtzCoils | None
 
     def table(command, ts_s):
         B, dB = field_table_and_rate(field_fn, command, ts_s)
-        Bl, log = limit_components(coils, B, dB, smooth=smooth, temperature=temperature)
-        return Bl, frame_log(log)
+        Bl, _ = limit_components(coils, B, dB, smooth=smooth, temperature=temperature)
+        # the log from the first node's slice (cheaper than slicing the whole table's currents)
+        _, log0 = limit_components(coils, tuple(b[:1] for b in B), tuple(d[:1] for d in dB), smooth=smooth,
+                                   temperature=temperature)
+        return Bl, frame_log(log0)
 
     fn.table = table
     return fn

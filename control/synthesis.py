@@ -97,7 +97,7 @@ import jax.numpy as jnp
 from helixjax import kernels as kc
 from helixjax.fields import RotatingField, field_at, rotation_basis
 from helixjax.plant import PlantState
-from helixjax.rotations import cross, dot, matrix_to_quat, quat_exp, rotate
+from helixjax.rotations import cross, dot, matrix_to_quat, rotate
 from helixjax.swimmer import SwimmerParams, mobility_at
 
 __all__ = [
