@@ -7,7 +7,8 @@ tune-gradient cost (issue: the closed loop at the plant's speed).
   compile excluded (the second call of the compiled program);
 * ``reference_deviation_m``: max over swimmers of |final position − that of the old
   reference settings (20 × 2 ms, float64, the same noise draws)|;
-* ``controller_step_us``: one jitted controller step for one swimmer (model synthesis);
+* ``controller_step_us``: one jitted controller step for one swimmer (model synthesis; the
+  coil log is not in it: it comes from the field's frame table, inside the throughput);
 * ``gradient_ratio``: one gradient of the tuner's objective (control/tune.py, its default
   mode) over one forward evaluation of the same batch; compile times of both programs.
 
