@@ -40,7 +40,7 @@ def stack_by_sum(c):
     dB/dt), a sum of broadcasts to one fused loop."""
     k = len(c)
     shape = jnp.broadcast_shapes(*(jnp.shape(x) for x in c))
-    eye = np.eye(k).reshape((k, k) + (1,) * len(shape))
+    eye = np.eye(k, dtype=jnp.result_type(*c)).reshape((k, k) + (1,) * len(shape))  # keeps the dtype
     out = eye[0] * c[0]
     for i in range(1, k):
         out = out + eye[i] * c[i]

@@ -414,3 +414,17 @@ def test_rollout_with_frame_table_equals_pointwise_field(shm):
     assert tr.log["current_A"].shape == (30, 3, 3) and tr.log["coil_scale"].shape == (30, 3)
     c = cl.default_coils()
     assert np.all(np.abs(np.asarray(tr.log["current_A"])) <= np.asarray(c.current_limit_A)[None, :, None] * (1 + 1e-12))
+
+
+def test_stack_by_sum_equals_stack_and_keeps_dtype():
+    """kernels.stack_by_sum (the concatenation-free stack of the field's components) equals
+    jnp.stack, broadcasts its components and keeps float32 under x64."""
+    from helixjax import kernels as kc
+
+    rng = np.random.default_rng(0)
+    c = tuple(jnp.asarray(rng.normal(size=(4, 5))) for _ in range(3))
+    np.testing.assert_array_equal(kc.stack_by_sum(c), jnp.stack(c))
+    mixed = (jnp.ones((2, 1)), jnp.full((1, 3), 2.0), jnp.asarray(3.0))
+    np.testing.assert_array_equal(kc.stack_by_sum(mixed), jnp.stack(jnp.broadcast_arrays(*mixed)))
+    f32 = tuple(x.astype(jnp.float32) for x in c)
+    assert kc.stack_by_sum(f32).dtype == jnp.float32
