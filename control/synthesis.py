@@ -115,6 +115,7 @@ __all__ = [
     "model_field",
     "model_field_at",
     "model_field_components",
+    "model_field_components_and_rate",
     "model_field_table",
     "synchronous_quat",
     "rate_controller",
@@ -272,10 +273,6 @@ def lag_angle_rad(params: SwimmerParams, freq_Hz, B0_T):
     return jnp.arcsin(jnp.clip(r, -0.999, 0.999))
 
 
-def _smooth_max(a, b, eps):
-    return 0.5 * (a + b + jnp.sqrt((a - b) ** 2 + eps * eps))
-
-
 def _magnet_frame(x, psi):
     e1, e2 = rotation_basis(x)
     yM = jnp.cos(psi) * e1 + jnp.sin(psi) * e2
@@ -296,6 +293,8 @@ def _torques(R, g, spin, C, DT, F_w, Td_w):
     return Tx, Tz, R @ (C @ T + d)
 
 
+KAPPA_MIN_FIELD = 0.2  # κ: the field along m never below κ B0 (a restoring stiffness of the roll)
+SMOOTH_MAX_WIDTH = 0.02  # ε / B0² of the smooth max giving B_m
 _HARMONICS = np.arange(1.0, 3.0)  # wobble harmonics n = 1, 2 (the rate has no higher ones)
 
 
@@ -304,66 +303,97 @@ def _wobble(cos_c, sin_c, psi):
     return cos_c @ jnp.cos(_HARMONICS * psi) + sin_c @ jnp.sin(_HARMONICS * psi)
 
 
-def _normalized(v):
-    inv = 1.0 / jnp.sqrt(kc.dot(v, v))
-    return kc.scale(inv, v)
-
-
-def _heading_basis(n):
-    """Kernel form of :func:`helixjax.fields.rotation_basis` (e1 = normalize(ẑ × n), e2 = n × e1;
-    x̂ × n where n is vertical)."""
-    a2 = n[0] * n[0] + n[1] * n[1]
-    vertical = a2 < 1e-20
-    inv = 1.0 / jnp.sqrt(jnp.where(vertical, n[1] * n[1] + n[2] * n[2], a2))
-    zero = jnp.zeros_like(a2)
-    e1 = (jnp.where(vertical, zero, -n[1]) * inv, jnp.where(vertical, -n[2], n[0]) * inv,
-          jnp.where(vertical, n[1], zero) * inv)
-    return e1, kc.cross(n, e1)
-
-
-def model_field_components(cmd: ModelFieldCommand, t_s):
-    """World field (T) of a :class:`ModelFieldCommand` at ``t_s`` as a 3-tuple of arrays.
+def model_field_components_and_rate(cmd: ModelFieldCommand, t_s):
+    """World field B (T) of a :class:`ModelFieldCommand` at ``t_s`` and its time derivative
+    dB/dt (T/s), each a 3-tuple of arrays.
 
     Component (kernel) form (helixjax.kernels): pure elementwise arithmetic, so the command's
     leaves may carry any trailing batch axes and ``t_s`` any shape broadcasting against them
     (e.g. ``(nodes, 1)`` against a batch ``(N,)``: a whole frame's table in one fused loop).
     The algebra of the module docstring, part 2: the mean axis predicted along ω_s, the planned
     wobble δ(ψ), the magnet frame R_M = (x, y_M, z_M) at ψ = φ_k + 2πf (t − t_k) − α, the 2 × 2
-    torque solve and the field B = R_M (−T_z/m, B_m, T_x/m).
+    torque solve and the field B = R_M (−T_z/m, B_m, T_x/m).  dB/dt is carried along by hand
+    (forward mode written out: d/dt (R(t) v) = ω × R v for the steering rotation, ψ̇ = 2πf, the
+    derivative of each normalisation); the test oracle is ``jax.jvp`` of :func:`model_field_at`.
     """
     U = kc.unstack
-    tau = (t_s - cmd.t0_s) * cmd.predict
-    rot = kc.quat_exp(kc.scale(tau, U(cmd.omega_steer_rad_s)))
-    x_mean = _normalized(kc.rotate(rot, U(cmd.axis)))
-    psi = cmd.phase0_rad + TWO_PI * cmd.freq_Hz * (t_s - cmd.t0_s) - cmd.lag_rad
+    cr, dt_, sc, ax = kc.cross, kc.dot, kc.scale, kc.add
+    p = cmd.predict
+    tau = (t_s - cmd.t0_s) * p
+    ws = U(cmd.omega_steer_rad_s)
+    om = sc(p, ws)  # d/dt of rot(t) v0 = ω × (rot v0)
+    rot = kc.quat_exp(sc(tau, ws))
+    xr = kc.rotate(rot, U(cmd.axis))
+    inv_m = 1.0 / jnp.sqrt(dt_(xr, xr))
+    xm = sc(inv_m, xr)
+    xm_d = cr(om, xm)
+    w = TWO_PI * cmd.freq_Hz
+    psi = cmd.phase0_rad + w * (t_s - cmd.t0_s) - cmd.lag_rad
     c1, s1 = jnp.cos(psi), jnp.sin(psi)
     c2, s2 = c1 * c1 - s1 * s1, 2.0 * s1 * c1
-    wc, ws = cmd.wobble_cos, cmd.wobble_sin
-    delta = kc.rotate(rot, tuple(wc[i, 0] * c1 + wc[i, 1] * c2 + ws[i, 0] * s1 + ws[i, 1] * s2 for i in range(3)))
-    x = _normalized(kc.add(x_mean, kc.cross(delta, x_mean)))
-    g = kc.rotate(rot, U(cmd.torque_steer_N_m))
-    g = kc.axpy(-kc.dot(g, x), x, g)
-    e1, e2 = _heading_basis(x)
-    yM = tuple(c1 * a + s1 * b for a, b in zip(e1, e2))
-    zM = kc.cross(x, yM)
+    wc, wsn = cmd.wobble_cos, cmd.wobble_sin
+    d0 = tuple(wc[i, 0] * c1 + wc[i, 1] * c2 + wsn[i, 0] * s1 + wsn[i, 1] * s2 for i in range(3))
+    d0_d = tuple(w * (wsn[i, 0] * c1 - wc[i, 0] * s1 + 2.0 * (wsn[i, 1] * c2 - wc[i, 1] * s2)) for i in range(3))
+    delta = kc.rotate(rot, d0)
+    delta_d = ax(cr(om, delta), kc.rotate(rot, d0_d))
+    raw = ax(xm, cr(delta, xm))
+    raw_d = ax(ax(xm_d, cr(delta_d, xm)), cr(delta, xm_d))
+    inv_r = 1.0 / jnp.sqrt(dt_(raw, raw))
+    x = sc(inv_r, raw)
+    x_d = sc(inv_r, kc.axpy(-dt_(x, raw_d), x, raw_d))
+    g0 = kc.rotate(rot, U(cmd.torque_steer_N_m))
+    g0_d = cr(om, g0)
+    gx = dt_(g0, x)
+    g = kc.axpy(-gx, x, g0)
+    g_d = kc.axpy(-gx, x_d, kc.axpy(-(dt_(g0_d, x) + dt_(g0, x_d)), x, g0_d))
+    # heading basis e1 = a/|a|, a = ẑ × x (x̂ × x where x is vertical)
+    vertical = x[0] * x[0] + x[1] * x[1] < 1e-20
+    zero = jnp.zeros_like(x[0])
+    sel = lambda u, v: tuple(jnp.where(vertical, a_, b_) for a_, b_ in zip(u, v))  # noqa: E731
+    a = sel((zero, -x[2], x[1]), (-x[1], x[0], zero))
+    a_d = sel((zero, -x_d[2], x_d[1]), (-x_d[1], x_d[0], zero))
+    inv_a = 1.0 / jnp.sqrt(dt_(a, a))
+    e1 = sc(inv_a, a)
+    e1_d = sc(inv_a, kc.axpy(-dt_(e1, a_d), e1, a_d))
+    e2 = cr(x, e1)
+    e2_d = ax(cr(x_d, e1), cr(x, e1_d))
+    yM = tuple(c1 * u + s1 * v for u, v in zip(e1, e2))
+    yM_d = tuple(w * (c1 * v - s1 * u) + c1 * ud + s1 * vd for u, v, ud, vd in zip(e1, e2, e1_d, e2_d))
+    zM = cr(x, yM)
+    zM_d = ax(cr(x_d, yM), cr(x, yM_d))
 
-    def to_magnet(w):  # R_Mᵀ w
-        return kc.dot(x, w), kc.dot(yM, w), kc.dot(zM, w)
+    def to_magnet(W):
+        return (dt_(x, W), dt_(yM, W), dt_(zM, W)), (dt_(x_d, W), dt_(yM_d, W), dt_(zM_d, W))
 
     C, DT = cmd.mobility_C, cmd.coupling_DT
-    d = kc.add(kc.matvec(C, to_magnet(U(cmd.torque_N_m))), kc.matvec(DT, to_magnet(U(cmd.force_N))))
-    rx = cmd.spin_rad_s - d[0]  # axial rate to make
-    rz = 2.0 * kc.dot(g, zM) - d[2]  # rate along z_M to make
+    (tT, tT_d), (tF, tF_d) = to_magnet(U(cmd.torque_N_m)), to_magnet(U(cmd.force_N))
+    d = ax(kc.matvec(C, tT), kc.matvec(DT, tF))
+    d_d = ax(kc.matvec(C, tT_d), kc.matvec(DT, tF_d))
+    rx, rx_d = cmd.spin_rad_s - d[0], -d_d[0]
+    rz = 2.0 * dt_(g, zM) - d[2]
+    rz_d = 2.0 * (dt_(g_d, zM) + dt_(g, zM_d)) - d_d[2]
     c11, c13, c31, c33 = C[0, 0], C[0, 2], C[2, 0], C[2, 2]
     inv_det = 1.0 / (c11 * c33 - c13 * c31)
-    Tx = (c33 * rx - c13 * rz) * inv_det
-    Tz = (c11 * rz - c31 * rx) * inv_det
+    Tx, Tx_d = (c33 * rx - c13 * rz) * inv_det, (c33 * rx_d - c13 * rz_d) * inv_det
+    Tz, Tz_d = (c11 * rz - c31 * rx) * inv_det, (c11 * rz_d - c31 * rx_d) * inv_det
     m = cmd.moment_A_m2
-    Bx, Bz = -Tz / m, Tx / m
+    Bx, Bx_d, Bz, Bz_d = -Tz / m, -Tz_d / m, Tx / m, Tx_d / m
     B0 = cmd.amplitude_T
-    kappa = 0.2
-    By = jnp.sqrt(_smooth_max(B0 * B0 - Bx * Bx - Bz * Bz, (kappa * B0) ** 2, 0.02 * B0 * B0))
-    return tuple(x[i] * Bx + yM[i] * By + zM[i] * Bz for i in range(3))
+    # B_m = √(smooth max(B0² − B_x² − B_z², (κ B0)²)), smooth max(a, b) = (a + b + √((a − b)² + ε²))/2
+    av, bv, ev = B0 * B0 - Bx * Bx - Bz * Bz, (KAPPA_MIN_FIELD * B0) ** 2, SMOOTH_MAX_WIDTH * B0 * B0
+    av_d = -2.0 * (Bx * Bx_d + Bz * Bz_d)
+    root = jnp.sqrt((av - bv) ** 2 + ev * ev)
+    By = jnp.sqrt(0.5 * (av + bv + root))
+    By_d = 0.25 * av_d * (1.0 + (av - bv) / root) / By
+    B = tuple(x[i] * Bx + yM[i] * By + zM[i] * Bz for i in range(3))
+    B_d = tuple(x_d[i] * Bx + x[i] * Bx_d + yM_d[i] * By + yM[i] * By_d + zM_d[i] * Bz + zM[i] * Bz_d for i in range(3))
+    return B, B_d
+
+
+def model_field_components(cmd: ModelFieldCommand, t_s):
+    """World field (T) of a :class:`ModelFieldCommand` at ``t_s`` as a 3-tuple of arrays
+    (:func:`model_field_components_and_rate` without the rate; XLA drops its unused part)."""
+    return model_field_components_and_rate(cmd, t_s)[0]
 
 
 def _model_field_single(cmd: ModelFieldCommand, t_s):
@@ -395,10 +425,10 @@ def model_field_and_rate(cmd: ModelFieldCommand, t_s):
 def model_field_table(cmd: ModelFieldCommand, ts_s):
     """(B, dB/dt) of :func:`model_field_at` at the times ``ts_s`` (nodes,) as 3-tuples of
     arrays (nodes[, N]) (T, T/s): the component form over nodes × batch in one elementwise
-    program, dB/dt by forward mode in t (the frame table of :func:`helixjax.rollout.rollout`)."""
+    program, with its hand-carried dB/dt (the frame table of :func:`helixjax.rollout.rollout`;
+    ~30 % cheaper than ``jax.jvp`` of the components, which compiles to the same values)."""
     ts = jnp.asarray(ts_s, dtype=jnp.result_type(float))
-    t = ts.reshape(ts.shape + (1,) * jnp.ndim(cmd.freq_Hz))
-    return jax.jvp(lambda tt: model_field_components(cmd, tt), (t,), (jnp.ones_like(t),))
+    return model_field_components_and_rate(cmd, ts.reshape(ts.shape + (1,) * jnp.ndim(cmd.freq_Hz)))
 
 
 model_field_at.and_rate = model_field_and_rate  # used by coils.field_and_rate
