@@ -161,8 +161,10 @@ def make_follow_controller(path, config: FollowConfig, frame_period_s: float, co
 
     ``controller(ctrl_state, true_state, t_s, key)`` with ``ctrl_state = (FollowState,
     FollowParams)`` — the parameters ride in the carry so they can be batched and
-    differentiated.  The log records the measured errors, the commands, the chained-law
-    weight and the coil currents/voltages at the frame start.
+    differentiated.  The log records the measured errors, the commands and the chained-law
+    weight; the coil currents/voltages at the frame start come from the limited field's frame
+    table (coils.limited_field_fn, merged by the rollout) — or, with ``coil_limits=False``,
+    from the controller (those of the unlimited request).
     """
     if config.synthesis not in ("paper", "model"):
         raise ValueError(f"synthesis must be 'paper' or 'model'; got {config.synthesis!r}")
