@@ -215,9 +215,12 @@ def make_follow_controller(path, config: FollowConfig, frame_period_s: float, co
                               smooth_width=config.smooth_sign_width if config.smooth else None)
         else:
             cmd = model_field(fp.model, x_B, fp.freq_Hz, fp.B0_T, Oy, Oz, fs.phase_rad, t_s)
-        if not config.coil_limits:  # the request's currents (with limits the field's table logs the applied ones)
+        coil_log = {}  # with limits the field's frame table logs the applied currents; without, the request's
+        if not config.coil_limits:
             B, dB = field_and_rate(base_fn, cmd, t_s)
             _, clog = apply_limits(coils, B, dB, smooth=config.smooth)
+            coil_log = dict(current_A=clog.current_A, voltage_V=clog.voltage_V, coil_saturated=clog.saturated,
+                            coil_scale=clog.scale)
         # compensation angles corrected online (an integral action on the distances; the
         # paper's §5.6 observes that feedback "corrects the compensation angle errors"):
         # δ̂ ← δ̂ − γ T_f g (d_y, d_z), bounded; γ = 0 keeps the paper's fixed angles.  The gate g
@@ -246,10 +249,8 @@ def make_follow_controller(path, config: FollowConfig, frame_period_s: float, co
                                                                       law.delta_theta_i_rad)
         new = FollowState(sensor, s, advance_phase(fs.phase_rad, fp.freq_Hz, Tf), corr, shift, jnp.sum(F_axes * shift[:, None], axis=0),
                           d_fast, d_slow, fs.frames + 1, pred_p, pred_axis, jnp.stack([Oy, Oz]))
-        log = dict(q_steering=jnp.stack(q), measured_position_m=meas.p_m, measured_axis=x_meas, delta_correction_rad=corr, valid=meas.valid, Omega_y_cmd=Oy, Omega_z_cmd=Oz, law_weight=out.weight)
-        if not config.coil_limits:
-            log.update(current_A=clog.current_A, voltage_V=clog.voltage_V, coil_saturated=clog.saturated,
-                       coil_scale=clog.scale)
+        log = dict(q_steering=jnp.stack(q), measured_position_m=meas.p_m, measured_axis=x_meas, delta_correction_rad=corr, valid=meas.valid, Omega_y_cmd=Oy, Omega_z_cmd=Oz, law_weight=out.weight,
+                   **coil_log)
         return (new, fp), cmd, log
 
     if config.sensor.model == "gaussian":

@@ -427,13 +427,23 @@ def model_field_table(cmd: ModelFieldCommand, ts_s):
     arrays (nodes[, N]) (T, T/s): the component form over nodes × batch in one elementwise
     program, with its hand-carried dB/dt (the frame table of :func:`helixjax.rollout.rollout`;
     ~30 % cheaper than ``jax.jvp`` of the components, which compiles to the same values)."""
+    return model_field_components_and_rate(cmd, _node_times(cmd, ts_s))
+
+
+def _node_times(cmd: ModelFieldCommand, ts_s):
+    """The times (nodes,) shaped (nodes, 1[, ...]) to broadcast against the command's batch axes."""
     ts = jnp.asarray(ts_s, dtype=jnp.result_type(float))
-    return model_field_components_and_rate(cmd, ts.reshape(ts.shape + (1,) * jnp.ndim(cmd.freq_Hz)))
+    return ts.reshape(ts.shape + (1,) * jnp.ndim(cmd.freq_Hz))
+
+
+def _model_field_frame_table(cmd: ModelFieldCommand, ts_s):
+    """The rollout's frame table of the unlimited model field (no log): B at the times ``ts_s``."""
+    return model_field_components(cmd, _node_times(cmd, ts_s)), None
 
 
 model_field_at.and_rate = model_field_and_rate  # used by coils.field_and_rate
 model_field_at.table_and_rate = model_field_table  # used by coils.limited_field_fn
-model_field_at.table = lambda cmd, ts: (model_field_components(cmd, jnp.reshape(ts, jnp.shape(ts) + (1,) * jnp.ndim(cmd.freq_Hz))), None)  # noqa: E731  (rollout)
+model_field_at.table = _model_field_frame_table  # used by helixjax.rollout (without coil limits)
 
 
 def model_field(params: SwimmerParams, x_B, freq_Hz, B0_T, Omega_y_rad_s, Omega_z_rad_s, phase_rad, t_s=0.0, *,

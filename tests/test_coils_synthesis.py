@@ -414,6 +414,13 @@ def test_rollout_with_frame_table_equals_pointwise_field(shm):
     assert tr.log["current_A"].shape == (30, 3, 3) and tr.log["coil_scale"].shape == (30, 3)
     c = cl.default_coils()
     assert np.all(np.abs(np.asarray(tr.log["current_A"])) <= np.asarray(c.current_limit_A)[None, :, None] * (1 + 1e-12))
+    # without coil limits the controller logs the request's currents: below saturation (as here)
+    # the same trajectory and the same currents as the limited field's table
+    assert not np.any(np.asarray(tr.log["coil_saturated"]))
+    tr1 = follow_rollout(params, st, fp, path, rcfg, FollowConfig("model", coil_limits=False), key=jax.random.PRNGKey(2))
+    np.testing.assert_allclose(tr1.position_m, tr.position_m, rtol=0, atol=1e-13)
+    np.testing.assert_allclose(tr1.log["current_A"], tr.log["current_A"], rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(tr1.log["voltage_V"], tr.log["voltage_V"], rtol=1e-10, atol=1e-12)
 
 
 def test_stack_by_sum_equals_stack_and_keeps_dtype():
