@@ -43,7 +43,8 @@ class RolloutConfig(NamedTuple):
     n_frames: int  # number of camera frames
     integrator: str = "rkmk4"  # "rkmk4" (order 4) or "lie_euler" (order 1)
     brownian: bool = False  # thermal noise from params.temperature_K (fluctuation–dissipation)
-    # reverse mode: False keeps every residual; "physics" (or "substeps") rematerialises the
+    # reverse mode (each substep is always rematerialised from its start state, see rollout):
+    # False keeps every substep's start state; "physics" (or "substeps") rematerialises the
     # substeps of each frame and keeps the controller's residuals per frame (the cheaper
     # gradient); True (or "frame") rematerialises whole frames (least memory)
     checkpoint: bool | str = False
@@ -177,6 +178,16 @@ def rollout(
     m = 2 if any(c % 1.0 for c in offsets) else 1
     node_idx = tuple(int(round(c * m)) for c in offsets)
 
+    # reverse mode: every substep is rematerialised from its start (p, q).  Kept, the VJP of a
+    # step stores each scalar intermediate of the component kernels as its own residual stack,
+    # and XLA's fusion duplicates the long scalar chains that read them: the gradient of a
+    # 0.5 s open-loop rollout compiled ~2.5x slower and ran ~2.7x slower than with the
+    # recomputation (benchmarks/README.md).  The forward program is unchanged.
+    def _step(p, q, fields):
+        return step_with_fields(config.integrator, rates_b, p, q, dt, fields)
+
+    step = jax.checkpoint(_step)
+
     own_table = getattr(field_fn, "table", None)
 
     def field_table(cmd, ts):
@@ -200,7 +211,7 @@ def rollout(
             p, q = carry
             fields = tuple(tuple(jax.lax.dynamic_index_in_dim(c, m * i + j, keepdims=False) for c in table)
                            for j in node_idx)
-            p, q = step_with_fields(config.integrator, rates_b, p, q, dt, fields)
+            p, q = step(p, q, fields)
             if L is not None:
                 p, q = brownian_kick(L, p, q, jax.random.fold_in(k, i))
             return p, q

@@ -282,7 +282,10 @@ def _both_forms(q, path, d, v):
 def test_analytic_chained_form_equals_autodiff(name):
     """z, u1, G, g of the hand derivative == jacfwd of (ḋ_y, ḋ_z)/ṡ, at random states and next
     to the singular points θde, θie → ±π/2 (no NaN; there the oracle's own round-off grows
-    like 1/cos θ, so the tolerance is relative to the largest entry and looser)."""
+    like a power of 1/cos θ, so the tolerance is relative to the largest entry and looser: at
+    cos θ ≈ 1e-6 the jacfwd oracle moves by up to 2.4e-6 of G's largest entry between two
+    instruction selections of the same program — LLVM -O0 against -O2 — while the closed form
+    does not move at all)."""
     path = get_path(name)
     rng = np.random.default_rng(7)
     L = float(paths.length_m(path))
@@ -300,5 +303,5 @@ def test_analytic_chained_form_equals_autodiff(name):
         for x, y in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b)):
             x, y = np.asarray(x), np.asarray(y)
             assert np.all(np.isfinite(x))
-            tol = 1e-12 if near == 0 else 1e-9
+            tol = 1e-12 if near == 0 else 1e-5
             np.testing.assert_allclose(x, y, rtol=0, atol=tol * np.max(np.abs(y)) + 1e-300)
