@@ -44,6 +44,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from helixjax.compile_options import fast_compile_options
 from helixjax.scale import swimmer_scale
 
 from .on_path import describe_point, on_path_setup
@@ -421,7 +422,10 @@ def _closed_loop_jit(params, state0, fp, path, cfg, fcfg, key):
     from .closed_loop import follow_rollout
 
     if "closed" not in _JIT_CACHE:
-        _JIT_CACHE["closed"] = jax.jit(follow_rollout, static_argnames=("rollout_config", "config"))
+        # the classic fusion emitters: the closed loop compiles ~25-40 % faster, the same run time
+        # (benchmarks/README.md, "Compile options")
+        _JIT_CACHE["closed"] = jax.jit(follow_rollout, static_argnames=("rollout_config", "config"),
+                                       compiler_options=fast_compile_options() or None)
     return _JIT_CACHE["closed"](params, state0, fp, path, rollout_config=cfg, config=fcfg, key=key)
 
 

@@ -175,9 +175,11 @@ def _length_scale(s: TuneSettings) -> float:
     return float(s.length_unit_m) / DEFAULTS.length_unit_m
 
 # LLVM's expensive passes dominate the compile of the differentiated closed loop on CPU
-# (~25 % of it) without a measurable run-time benefit (benchmarks/tune_gradient.py); used
-# where the installed jaxlib accepts it (helixjax.compile_options.fast_compile_options)
-COMPILER_OPTIONS = {"xla_llvm_disable_expensive_passes": True}
+# (~25 % of it) without a measurable run-time benefit (benchmarks/tune_gradient.py); the
+# classic fusion emitters compile the gradient another ~30 % faster (97.7 -> 67.4 s, batch 4,
+# 10 s; run 0.42 -> 0.33 s, same session).  Used where the installed jaxlib accepts them
+# (helixjax.compile_options.fast_compile_options)
+COMPILER_OPTIONS = {"xla_llvm_disable_expensive_passes": True, "xla_cpu_use_fusion_emitters": False}
 
 VALIDATE_MAX_CHECKS = 6  # candidates validated per method (best first) before falling back to the start
 
