@@ -422,8 +422,8 @@ def _closed_loop_jit(params, state0, fp, path, cfg, fcfg, key):
     from .closed_loop import follow_rollout
 
     if "closed" not in _JIT_CACHE:
-        # the classic fusion emitters: the closed loop compiles ~25-40 % faster, the same run time
-        # (benchmarks/README.md, "Compile options")
+        # the classic fusion emitters: the closed loop compiled 7-37 % faster, run time within the
+        # VM's drift (benchmarks/README.md, "Compile options")
         _JIT_CACHE["closed"] = jax.jit(follow_rollout, static_argnames=("rollout_config", "config"),
                                        compiler_options=fast_compile_options() or None)
     return _JIT_CACHE["closed"](params, state0, fp, path, rollout_config=cfg, config=fcfg, key=key)
