@@ -42,6 +42,8 @@ import os
 import time
 from typing import NamedTuple
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 
 from helixjax.compile_options import fast_compile_options
@@ -160,22 +162,31 @@ def initial_states(path, n, rng, offset_m=5e-3, heading_error_rad=math.radians(3
     """Start poses: the controlled point (O_G + ℓ x_B, ℓ = ``reference_offset_m``)
     ``offset_m`` off the path at arc length ``s_start_m`` (random direction ⊥ tangent), the
     axis turned by ``heading_error_rad`` (random side) from the tilted tangent."""
-    import jax.numpy as jnp
+    from helixjax import paths
 
-    from helixjax import paths, rotations
+    fr = jax.tree_util.tree_map(lambda a: a[0], paths.frames_along(path, jnp.asarray([s_start_m])))
+    ang = rng.uniform(0, 2 * np.pi, n)
+    side = rng.choice([-1.0, 1.0], n)
+    roll = rng.uniform(0, 2 * np.pi, n)
+    off = jnp.broadcast_to(jnp.asarray(offset_m, dtype=float), (n,))
+    head = jnp.asarray(heading_error_rad, dtype=float)
+    return _start_poses(fr, jnp.asarray(ang), jnp.asarray(side), jnp.asarray(roll), off, head,
+                        float(delta_theta_i_rad), float(reference_offset_m))
+
+
+@jax.jit
+def _start_poses(fr, ang, side, roll, offset_m, heading_error_rad, delta_theta_i_rad, reference_offset_m):
+    """:func:`initial_states` from its random draws (one compiled program)."""
+    from helixjax import rotations
     from helixjax.heading import axis_from_disturbance
     from helixjax.plant import PlantState
 
-    fr = paths.frame_at(path, s_start_m)
-    ang = rng.uniform(0, 2 * np.pi, n)
-    off = np.cos(ang)[None] * np.asarray(fr.y_F)[:, None] + np.sin(ang)[None] * np.asarray(fr.z_F)[:, None]
-    p_ref = np.asarray(fr.point)[:, None] + offset_m * off
-    side = rng.choice([-1.0, 1.0], n)
-    td0, ti0 = (float(a) for a in rotations.angles_from_axis(axis_from_disturbance(fr.x_F, 0.0, delta_theta_i_rad)))
-    q0 = rotations.quat_from_angles(jnp.asarray(td0 + side * heading_error_rad), jnp.full(n, ti0),
-                                    jnp.asarray(rng.uniform(0, 2 * np.pi, n)))
-    x_B = np.asarray(rotations.body_axes(q0)[0])
-    return PlantState(jnp.asarray(p_ref - reference_offset_m * x_B), q0)
+    off = jnp.cos(ang)[None] * fr.y_F[:, None] + jnp.sin(ang)[None] * fr.z_F[:, None]
+    p_ref = fr.point[:, None] + offset_m[None] * off
+    td0, ti0 = rotations.angles_from_axis(axis_from_disturbance(fr.x_F, 0.0, delta_theta_i_rad))
+    q0 = rotations.quat_from_angles(td0 + side * heading_error_rad, jnp.full(ang.shape, ti0), roll)
+    x_B = rotations.body_axes(q0)[0]
+    return PlantState(p_ref - reference_offset_m * x_B, q0)
 
 
 CONVERGED_TOL_M = 0.5e-3
@@ -313,8 +324,6 @@ def run_follow(path_name="line", preset="shm", plant="magnetic", open_loop=False
     params_b = plant_params._replace(viscosity_Pa_s=jnp.asarray(visc))
     key = jax.random.PRNGKey(seed)
     di, dd = float(fp.law.delta_theta_i_rad), float(fp.law.delta_theta_d_rad)
-    from helixjax.rotations import body_axes
-
     t0 = time.perf_counter()
     if plant == "kinematic":
         from .law import simulate_kinematic
@@ -357,13 +366,18 @@ def run_follow(path_name="line", preset="shm", plant="magnetic", open_loop=False
         P = np.asarray(traj.position_m)
         Qt = np.asarray(traj.quat)
         t = np.asarray(traj.t_s)
-        X = np.moveaxis(np.asarray(body_axes(jnp.moveaxis(traj.quat, 1, 0))[0]), 0, 1)  # x_B (T, 3, N)
-        qtrue = _chosen_errors(path, on, P, X, dd, di)
+        X = np.asarray(_axes_of_quats(traj.quat))  # x_B (T, 3, N)
         log = traj.log
         if log is not None:
-            qmeas = _chosen_errors(path, on, np.asarray(log["measured_position_m"]),
-                                   np.asarray(log["measured_axis"]), dd, di)
+            # the true and the measured poses in one call (one compiled program): the measured
+            # (frames 1..T) behind the true start, which only seeds the first projection
+            N = P.shape[-1]
+            Pm = np.concatenate([P[:1], np.asarray(log["measured_position_m"])], axis=0)
+            Xm = np.concatenate([X[:1], np.asarray(log["measured_axis"])], axis=0)
+            q = _chosen_errors(path, on, np.concatenate([P, Pm], -1), np.concatenate([X, Xm], -1), dd, di)
+            qtrue, qmeas = q[..., :N], q[1:, :, N:]
         else:
+            qtrue = _chosen_errors(path, on, P, X, dd, di)
             qmeas = qtrue[1:]
     wall = time.perf_counter() - t0
     summary = {"path": path_name, "preset": preset, "plant": plant, "open_loop": bool(open_loop),
@@ -442,6 +456,14 @@ def _open_loop_jit(params, state0, program, key, cfg):
         _JIT_CACHE["open"] = jax.jit(lambda p, s, c, k, cfg: rollout(p, s, cfg, command=c, field_fn=ffn, key=k),
                                      static_argnames=("cfg",))
     return _JIT_CACHE["open"](params, state0, program, key, cfg=cfg)
+
+
+@jax.jit
+def _axes_of_quats(quat):
+    """x_B (T, 3, N) of the quaternions (T, 4, N)."""
+    from helixjax.rotations import body_axes
+
+    return jnp.moveaxis(body_axes(jnp.moveaxis(quat, 1, 0))[0], 0, 1)
 
 
 def _chosen_errors(path, on, P, X, dd, di):

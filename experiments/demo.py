@@ -20,8 +20,9 @@ tolerances carried to the swimmer (helixjax.scale: a 100 µm line); the report i
    identified model;
 4. **follow** — follow the paper's three paths (line, helix, inclined sinusoid) on the TRUE
    swimmer with the identified model and the TUNED gains (``gains_file`` = the tune stage's
-   gains.json; tuned on the line); the same runs with the default gains are repeated for
-   comparison (same seeds; the compiled rollouts are reused, so this costs seconds);
+   gains.json; tuned on the line); the same runs with the default gains, for comparison
+   (same seeds), run in a second thread while the tuner works (their closed loops compile
+   on the other core; the tuned runs then reuse the compiled programs);
 5. write ``report.md`` with the identified parameters against the truth (± standard errors),
    the tuned gains (with ωn, ζ), the held-out numbers of the tuner, the follow RMS table
    (tuned and default gains) and the figures.
@@ -32,6 +33,7 @@ from __future__ import annotations
 import json
 import os
 import time
+from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
@@ -105,41 +107,41 @@ def run_demo(out="out/demo", seed=0, duration_s=60.0, progress=True, tune_steps=
     t_identify = time.perf_counter() - t0
     _stage("identify", t0)
 
-    # 3. tune
+    # 3. tune, and meanwhile (a second thread) the follow runs with the DEFAULT gains: they need
+    # only the identified model, and compiling their closed loops (~10 s per path, one XLA
+    # thread each) overlaps the tuner's compile on a second core
+    plant_fn = lambda p: p._replace(mobility_ref=truth.mobility_ref)  # noqa: E731
+
+    def follow(name, gains_file, write):
+        return F.run_follow(name, preset, batch=2, seed=seed, out=os.path.join(out, f"follow_{name}"),
+                            model_file=model_path, gains_file=gains_file, plant_params_fn=plant_fn, write=write,
+                            progress=False)[0]
+
     t0 = time.perf_counter()
     gains_path = os.path.join(out, "gains.json")
-    tuned = _tune(model_path, gains_path, seed, progress, tune_steps, preset)
-    t_tune = time.perf_counter() - t0
-    _stage("tune", t0)
+    with ThreadPoolExecutor(max_workers=1) as pool:
+        default_runs = pool.submit(lambda: {name: follow(name, None, False) for name in F.PAPER_PATHS})
+        _tune(model_path, gains_path, seed, progress, tune_steps, preset)
+        t_tune = time.perf_counter() - t0
+        _stage("tune", t0)
+        # 4. follow the three paths on the TRUE swimmer with the identified model and tuned gains
+        t0 = time.perf_counter()
+        rows = {name: follow(name, gains_path, True) for name in F.PAPER_PATHS}
+        rows_default = default_runs.result()
+    _stage("follow (3 paths; the default-gains runs during tune)", t0)
 
-    # 4. follow the three paths on the TRUE swimmer with the identified model and tuned gains
-    t0 = time.perf_counter()
-    plant_fn = lambda p: p._replace(mobility_ref=truth.mobility_ref)  # noqa: E731
-    rows, rows_default = {}, {}
-    for name in F.PAPER_PATHS:
-        rows[name], _ = F.run_follow(name, preset, batch=2, seed=seed, out=os.path.join(out, f"follow_{name}"),
-                                     model_file=model_path, gains_file=gains_path if tuned else None,
-                                     plant_params_fn=plant_fn)
-        if tuned:  # the same runs with the default gains, for the comparison in the report
-            rows_default[name], _ = F.run_follow(name, preset, batch=2, seed=seed, model_file=model_path, gains_file=None,
-                                                 plant_params_fn=plant_fn, write=False)
-    _stage("follow (3 paths)", t0)
-
-    report = _report(out, truth, fit, tuned, gains_path, rows, rows_default, t_identify, t_tune,
+    report = _report(out, truth, fit, gains_path, rows, rows_default, t_identify, t_tune,
                      time.perf_counter() - t_all, preset=preset, estimator=estimator)
     print(f"[demo] wrote {report}")
     return dict(fit=fit, follow=rows, follow_default_gains=rows_default, report=report)
 
 
 def _tune(model_path, gains_path, seed, progress, steps, preset="shm"):
-    """Tune with ``helixjax.control.tune`` when available; False when the tuner is absent."""
-    try:
-        from helixjax.control.tune import tune_from_cli_defaults
-    except ImportError:
-        return False
+    """``helixjax tune`` on the line with the identified model; writes ``gains_path``."""
+    from helixjax.control.tune import tune_from_cli_defaults
+
     tune_from_cli_defaults(model=model_path, preset=preset, path="line", output=gains_path, seed=seed,
                            progress=progress, steps=steps)
-    return True
 
 
 def _unit(preset):
@@ -158,7 +160,7 @@ def _fmt(v, s=None):
     return f"{v:.5g} ± {s:.2g}"
 
 
-def _report(out, truth, fit, tuned, gains_path, rows, rows_default, t_identify, t_tune, t_total, preset="shm",
+def _report(out, truth, fit, gains_path, rows, rows_default, t_identify, t_tune, t_total, preset="shm",
             estimator="shooting"):
     from helixjax.identify import truth_dict
 
@@ -187,42 +189,39 @@ def _report(out, truth, fit, tuned, gains_path, rows, rows_default, t_identify, 
     lines += ["", f"Fit quality: `{json.dumps({k: v for k, v in fit.quality.items() if isinstance(v, (int, float))})}`",
               f"(identify wall time {t_identify:.1f} s).", ""]
     lines += ["## Controller gains", ""]
-    if tuned:
-        g = json.load(open(gains_path))
-        dmp = g.get("damping", {})
-        lines += [f"Tuned by `helixjax tune` on the `{g.get('reference_path', 'line')}` path with the identified "
-                  f"model (tune wall time {t_tune:.1f} s); `follow` below uses them (`gains_file` = `gains.json`).", "",
-                  "| gains | kd1 (1/m²) | kt1 (1/m) | kd2 (1/m²) | kt2 (1/m) | ωn1, ωn2 (1/m) | ζ1, ζ2 | climb ratio |",
-                  "|---|---|---|---|---|---|---|---|"]
+    g = json.load(open(gains_path))
+    dmp = g.get("damping", {})
+    lines += [f"Tuned by `helixjax tune` on the `{g.get('reference_path', 'line')}` path with the identified "
+              f"model (tune wall time {t_tune:.1f} s); `follow` below uses them (`gains_file` = `gains.json`).", "",
+              "| gains | kd1 (1/m²) | kt1 (1/m) | kd2 (1/m²) | kt2 (1/m) | ωn1, ωn2 (1/m) | ζ1, ζ2 | climb ratio |",
+              "|---|---|---|---|---|---|---|---|"]
+    for name in ("default", "tuned", "random_search"):
+        d = dmp.get(name)
+        if d:
+            lines.append(f"| {name.replace('_', ' ')} | {d['kd1_per_m2']:.4g} | {d['kt1_per_m']:.4g} | "
+                         f"{d['kd2_per_m2']:.4g} | {d['kt2_per_m']:.4g} | {d['wn1_per_m']:.0f}, {d['wn2_per_m']:.0f} | "
+                         f"{d['zeta1']:.2f}, {d['zeta2']:.2f} | {d.get('climb_ratio', float('nan')):.2f} |")
+    if "lam_T_s_per_rad" in g:
+        lines.append(f"\nλ (eq. 31) = {g['lam_T_s_per_rad']:.4g} T·s/rad.")
+    h = g.get("heldout")
+    if h:
+        lines += ["", f"Held-out evaluation ({h['scenarios']} scenarios of seeds {h['seeds']}, not used for tuning; "
+                  f"{h['controller']} controller, {h['horizon_s']:g} s runs; {h['rollouts']} rollouts for Adam and "
+                  f"for random search each; RMS pooled over scenarios and frames):", "",
+                  f"| gains | RMS \\|d\\| ({un}) | RMS \\|d\\|, t ≥ {h['late_from_s']:g} s ({un}) | "
+                  f"RMS \\|d\\|, first {h['train_window_s']:g} s ({un}) | worst scenario, late ({un}) |",
+                  "|---|---|---|---|---|"]
         for name in ("default", "tuned", "random_search"):
-            d = dmp.get(name)
-            if d:
-                lines.append(f"| {name.replace('_', ' ')} | {d['kd1_per_m2']:.4g} | {d['kt1_per_m']:.4g} | "
-                             f"{d['kd2_per_m2']:.4g} | {d['kt2_per_m']:.4g} | {d['wn1_per_m']:.0f}, {d['wn2_per_m']:.0f} | "
-                             f"{d['zeta1']:.2f}, {d['zeta2']:.2f} | {d.get('climb_ratio', float('nan')):.2f} |")
-        if "lam_T_s_per_rad" in g:
-            lines.append(f"\nλ (eq. 31) = {g['lam_T_s_per_rad']:.4g} T·s/rad.")
-        h = g.get("heldout")
-        if h:
-            lines += ["", f"Held-out evaluation ({h['scenarios']} scenarios of seeds {h['seeds']}, not used for tuning; "
-                      f"{h['controller']} controller, {h['horizon_s']:g} s runs; {h['rollouts']} rollouts for Adam and "
-                      f"for random search each; RMS pooled over scenarios and frames):", "",
-                      f"| gains | RMS \\|d\\| ({un}) | RMS \\|d\\|, t ≥ {h['late_from_s']:g} s ({un}) | "
-                      f"RMS \\|d\\|, first {h['train_window_s']:g} s ({un}) | worst scenario, late ({un}) |",
-                      "|---|---|---|---|---|"]
-            for name in ("default", "tuned", "random_search"):
-                lines.append(f"| {name.replace('_', ' ')} | {ku * h[f'{name}_rms_m']:.3f} | "
-                             f"{ku * h[f'{name}_late_rms_m']:.3f} | {ku * h[f'{name}_train_window_rms_m']:.3f} | "
-                             f"{ku * h[f'{name}_worst_late_rms_m']:.3f} |")
-        v = g.get("validation", {})
-        if v:
-            kept = {k: ("kept" if v[k].get("accepted_index") is not None else "rejected → initial gains")
-                    for k in ("tuned", "random_search") if k in v}
-            lines += ["", f"Validation against the initial gains (training scenarios + worst-case starts, "
-                      f"{v.get('horizon_s', float('nan')):g} s): {kept}."]
-    else:
-        lines.append("Default gains (critically damped, 4 mm length scale); the tuner is not installed.")
-    gains_label = "tuned gains" if tuned else "default gains"
+            lines.append(f"| {name.replace('_', ' ')} | {ku * h[f'{name}_rms_m']:.3f} | "
+                         f"{ku * h[f'{name}_late_rms_m']:.3f} | {ku * h[f'{name}_train_window_rms_m']:.3f} | "
+                         f"{ku * h[f'{name}_worst_late_rms_m']:.3f} |")
+    v = g.get("validation", {})
+    if v:
+        kept = {k: ("kept" if v[k].get("accepted_index") is not None else "rejected → initial gains")
+                for k in ("tuned", "random_search") if k in v}
+        lines += ["", f"Validation against the initial gains (training scenarios + worst-case starts, "
+                  f"{v.get('horizon_s', float('nan')):g} s): {kept}."]
+    gains_label = "tuned gains"
     lines += ["", f"## Path following on the true swimmer (identified model, {gains_label}, steady part)", "",
               f"| path | gains | RMS d_y ({un}) | RMS d_z ({un}) | RMS \\|d\\| ({un}) | SD d_y ({un}) | SD d_z ({un}) | "
               f"RMS θde (rad) | RMS θie (rad) | measured RMS d_y ({un}) | measured RMS d_z ({un}) | "

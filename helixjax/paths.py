@@ -53,6 +53,7 @@ smoothly (the closed forms, the sinusoid, the end polynomial of the spline).
 
 from __future__ import annotations
 
+from functools import partial
 from typing import NamedTuple
 
 import numpy as np
@@ -64,7 +65,7 @@ from . import spline as _sp
 
 __all__ = [
     "Path", "PathFrame", "line", "helix", "inclined_sinusoid", "spline",
-    "frame_at", "project", "length_m", "sample",
+    "frame_at", "frames_along", "project", "length_m", "sample",
 ]
 
 _EZ = np.array([0.0, 0.0, 1.0])
@@ -370,6 +371,14 @@ def frame_at(path, s_m):
     return PathFrame(point, x, y, z, c, tau, wy, dc, dtau, dwy)
 
 
+@jax.jit
+def frames_along(path, s_m):
+    """:class:`PathFrame` at each arc length of ``s_m`` (K,) (leaves (K, ...)) as one compiled
+    program: for setup and analysis code outside a jit, where mapping :func:`frame_at`
+    op by op compiles each of its ~100 primitives separately (seconds per new path)."""
+    return jax.vmap(lambda s_: frame_at(path, s_))(jnp.asarray(s_m, dtype=jnp.result_type(float)))
+
+
 def length_m(path):
     """Arc length L of the path (metres)."""
     return path.params["length"]
@@ -380,6 +389,11 @@ def sample(path, n):
     n = int(n)
     if n < 2:
         raise ValueError(f"n must be >= 2, got {n}")
+    return _sample(path, n)
+
+
+@partial(jax.jit, static_argnums=1)
+def _sample(path, n):
     s = jnp.linspace(0.0, 1.0, n) * length_m(path)
     return jax.vmap(lambda s_: _point(path, s_))(s)
 

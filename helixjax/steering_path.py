@@ -60,10 +60,18 @@ class SteeringPath(NamedTuple):
     theta_steady_rad: np.ndarray  # (K, 2) (θde, θie) of eq. 6 of the steady axis against r's frame
 
 
+@jax.jit
+def _steady_angles_jit(frames, s_ref, axes, dd, di):
+    q = jax.vmap(lambda fr, s, x: jnp.stack(errors_from_pose(fr, s, fr.point, x, dd, di)))(frames, s_ref, axes)
+    return q[:, jnp.array([2, 4])]
+
+
 def _steady_angles(frames, s_ref, axes, dd, di):
-    q = jax.vmap(lambda fr, s, x: jnp.stack(errors_from_pose(fr, s, fr.point, x, dd, di)))(
-        frames, jnp.asarray(s_ref), jnp.asarray(axes))
-    return np.asarray(q)[:, [2, 4]]
+    return np.asarray(_steady_angles_jit(frames, jnp.asarray(s_ref), jnp.asarray(axes), dd, di))
+
+
+# the δ-tilted tangent A(x_F; δθd, δθi) of each row of x_F (K, 3), one compiled program
+_tilted_axes = jax.jit(jax.vmap(axis_from_disturbance, in_axes=(0, None, None)))
 
 
 def _rhs(x_B, x_F, lever_m, dd, di):
@@ -112,16 +120,16 @@ def steering_path(path, lever_m, delta_theta_d_rad, delta_theta_i_rad, *, step_m
     L = float(paths.length_m(path))
     n = max(int(np.ceil(L / step_m)), 8)
     s_nodes = np.linspace(0.0, L, 2 * n + 1)
-    frames = jax.vmap(lambda s: paths.frame_at(path, s))(jnp.asarray(s_nodes))
+    frames = paths.frames_along(path, jnp.asarray(s_nodes))
     r_nodes, x_F_nodes = np.asarray(frames.point), np.asarray(frames.x_F)
     s_ref, r = s_nodes[::2], r_nodes[::2]
     grid = jax.tree_util.tree_map(lambda a: a[::2], frames)
     if abs(lever) < LEVER_TOL_M:
-        axes = np.asarray(jax.vmap(lambda x: axis_from_disturbance(x, dd, di))(jnp.asarray(x_F_nodes[::2])))
+        axes = np.asarray(_tilted_axes(jnp.asarray(x_F_nodes[::2]), dd, di))
         return SteeringPath(path, 0.0, s_ref, axes, r, _steady_angles(grid, s_ref, axes, dd, di))
     forward = lever > 0
     xf = x_F_nodes if forward else x_F_nodes[::-1]
-    x0 = axis_from_disturbance(jnp.asarray(xf[0]), dd, di)
+    x0 = _tilted_axes(jnp.asarray(xf[:1]), dd, di)[0]
     h = (L / n) * (1.0 if forward else -1.0)
     axes = np.asarray(steady_axis_rk4(jnp.asarray(xf), x0, h, lever, dd, di))
     if not forward:
