@@ -9,7 +9,7 @@ tune-gradient cost (issue: the closed loop at the plant's speed).
   reference settings (20 × 2 ms, float64, the same noise draws)|;
 * ``controller_step_us``: one jitted controller step for one swimmer (model synthesis; the
   coil log is not in it: it comes from the field's frame table, inside the throughput);
-* ``gradient_ratio``: one gradient of the tuner's objective (control/tune.py, its default
+* ``gradient_ratio``: one gradient of the tuner's objective (control/tune/, its default
   mode) over one forward evaluation of the same batch; compile times of both programs.
 
     python benchmarks/controller.py [--batch 2048] [--seconds 20] [--tune-batch 4]
@@ -49,14 +49,14 @@ def main():
     jax.config.update("jax_enable_x64", True)
 
     from helixjax import presets
-    from helixjax.control import follow as F
+    from helixjax.control import scenarios as S
     from helixjax.control.closed_loop import FollowConfig, follow_rollout, init_follow_state, make_follow_controller
     from helixjax.control.on_path import on_path_setup
     from helixjax.rollout import RolloutConfig
 
     params, info = presets.preset("shm")
-    path = F.make_path("line")
-    fp = F.default_follow_params(params, info)
+    path = S.make_path("line")
+    fp = S.default_follow_params(params, info)
     fp, on = on_path_setup(path, fp, "tracked", info)
     steer = on.steering.path
     rng = np.random.default_rng(0)
@@ -65,7 +65,7 @@ def main():
     # controller latency, one swimmer
     cfg = FollowConfig("model")
     ctrl, _ = make_follow_controller(steer, cfg, 0.04)
-    st = F.initial_states(path, 1, rng, delta_theta_i_rad=float(fp.law.delta_theta_i_rad))
+    st = S.initial_states(path, 1, rng, delta_theta_i_rad=float(fp.law.delta_theta_i_rad))
     st1 = jax.tree_util.tree_map(lambda a: a[:, 0], st)
     fs = init_follow_state(st1, 0.01, cfg)
     step = jax.jit(ctrl)
@@ -81,14 +81,14 @@ def main():
 
     # throughput and accuracy at the default settings, against 20 × 2 ms
     n = args.batch
-    st = F.initial_states(path, n, rng, delta_theta_i_rad=float(fp.law.delta_theta_i_rad))
-    frames = int(round(args.seconds * F.FRAME_RATE_HZ))
-    sub = max(1, int(round(1.0 / (F.FRAME_RATE_HZ * F.CLOSED_LOOP_DT_SCALE * info.recommended_dt_s))))
+    st = S.initial_states(path, n, rng, delta_theta_i_rad=float(fp.law.delta_theta_i_rad))
+    frames = int(round(args.seconds * S.FRAME_RATE_HZ))
+    sub = max(1, int(round(1.0 / (S.FRAME_RATE_HZ * S.CLOSED_LOOP_DT_SCALE * info.recommended_dt_s))))
     k = jax.random.PRNGKey(1)
     for syn in ("model", "paper"):
         finals = {}
         for label, substeps in (("default", sub), ("reference", 20)):
-            rcfg = RolloutConfig(dt_s=1.0 / (F.FRAME_RATE_HZ * substeps), substeps=substeps, n_frames=frames)
+            rcfg = RolloutConfig(dt_s=1.0 / (S.FRAME_RATE_HZ * substeps), substeps=substeps, n_frames=frames)
             run = jax.jit(lambda s, k, rcfg=rcfg: follow_rollout(params, s, fp, steer, rcfg, FollowConfig(syn), key=k).position_m[-1])
             P, comp, el = _timed(run, st, k)
             finals[label] = np.asarray(P)

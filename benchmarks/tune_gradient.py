@@ -1,6 +1,6 @@
 """Cost of one tuning gradient vs one forward evaluation of the same batch.
 
-The objective of ``helixjax tune`` (control/tune.py: smooth surrogate, batch of scenarios,
+The objective of ``helixjax tune`` (control/tune/: smooth surrogate, batch of scenarios,
 shm preset, straight line, the tuner's physics step) evaluated (a) forward only, (b) value +
 gradient in reverse mode with the substeps of each frame rematerialised and the
 controller's residuals kept (the tuner's default, RolloutConfig(checkpoint="physics")),
@@ -46,8 +46,8 @@ def main(argv=None):
     path, fp0, tp, info = T.setup(base)
     th0 = T.theta_from_params(fp0, base)
     scen = T.make_scenarios(path, fp0, tp, info, a.batch, 0, base)
-    n_frames, substeps = T._frames(base, info)
-    out.update(n_frames=n_frames, substeps=substeps, physics_steps=n_frames * substeps, dt_s=T._dt(base, info)[0])
+    n_frames, substeps = T.training_frames(base, info)
+    out.update(n_frames=n_frames, substeps=substeps, physics_steps=n_frames * substeps, dt_s=T.physics_step(base, info)[0])
 
     def measure(name, s, which):
         tu = T.Tuner(path, fp0, s, info)

@@ -29,21 +29,19 @@ from helixjax.heading import axis_from_disturbance, disturbance_direction, headi
 from helixjax.plant import PlantState
 from helixjax.rollout import RolloutConfig, rollout
 from helixjax.rotations import axis_from_angles, body_axes
-from helixjax.swimmer import SwimmerParams
+from helixjax.swimmer import SwimmerParams, mobility_at
 
-from .coils import HelmholtzCoils, default_coils, field_and_rate, limited_field_fn, apply_limits
 from .law import LawParams, control_law
-from .sensing import SensorConfig, SensorState, draw_noise, init_sensor, measure
-from .synthesis import advance_phase, model_field, model_field_at, paper_field
-from helixjax.fields import field_at, rotation_basis
+from .synthesis import advance_phase, check_synthesis, frame_command, synthesis_field_fn
+from .actuation.coils import HelmholtzCoils, apply_limits, default_coils, field_and_rate, limited_field_fn
+from .actuation.sensing import SensorConfig, SensorState, draw_noise, init_sensor, measure
 
 __all__ = ["FollowConfig", "FollowParams", "FollowState", "make_follow_controller", "init_follow_state",
-           "follow_rollout", "default_predict_latency", "default_gain_length_factor", "true_errors", "point_errors", "centre_of_mobility_offset_m", "chosen_point_offset_m"]
+           "follow_rollout", "true_errors", "point_errors", "centre_of_mobility_offset_m", "chosen_point_offset_m"]
 
 
 class FollowConfig(NamedTuple):
     """Static configuration of the closed loop (hashable)."""
-
     synthesis: str = "paper"  # "paper" (eqs. 30–31) or "model" (model-based)
     sensor: SensorConfig = SensorConfig()
     smooth: bool = False  # smooth surrogates (tuning gradients); evaluation uses False
@@ -59,7 +57,6 @@ class FollowConfig(NamedTuple):
 
 class FollowParams(NamedTuple):
     """Differentiable parameters of the loop."""
-
     law: LawParams  # gains kd1, kt1, kd2, kt2, δθd, δθi, saturation
     freq_Hz: jnp.ndarray  # field frequency (constant profile)
     B0_T: jnp.ndarray  # rotating-field amplitude
@@ -83,8 +80,6 @@ def centre_of_mobility_offset_m(model: SwimmerParams):
     point steering turns the swimmer without sweeping it sideways, which is what the
     kinematic model (eq. 9: velocity along x_d) assumes.
     """
-    from helixjax.swimmer import mobility_at
-
     M = mobility_at(model)
     D, C = M[:3, 3:], M[3:, 3:]
     return (D[2, 1] * C[1, 1] - D[1, 2] * C[2, 2]) / (C[1, 1] ** 2 + C[2, 2] ** 2)
@@ -111,40 +106,11 @@ class FollowState(NamedTuple):
 
 
 DELTA_CORRECTION_MAX_RAD = 0.35
-SLOW_CAMERA_TIME_SCALE = 0.5  # σ_T below which the paper's camera rate is slow for the swimmer
-# Defaults where the camera is slow in the swimmer's own time (σ_T < SLOW_CAMERA_TIME_SCALE),
-# measured on abf (batch 4, RMS distance of O_G, Brownian plant, 25 Hz).  With the paper's gain
-# length × σ_L (5 µm) the sinusoid's RMS against the predicted fraction f: 0 → 0.553, 0.5 → 0.290,
-# 0.75 → 0.274, 1 → 0.335, 1.25 → 0.431 µm (seed 0).  The predictor lets the loop run faster:
-# gain length 4 µm (× 0.8), f = 0.75 → 0.241 µm, f = 0.5 → 0.220 µm (seed 1: 0.238, against
-# 0.282 at 5 µm, f = 0.75); 3 µm → 0.265 µm, 2 of 4 converged (too fast for the latency).
-# Without Brownian motion the sinusoid still leaves 0.183 µm (4 µm, f = 0.5): its bound is the
-# loop's tracking of the 6 µm radius of curvature, not the diffusion.  Line 0.157 → 0.145 µm,
-# helix 0.208 → 0.179 µm at (4 µm, 0.5) against (5 µm, 0.75).
-PREDICT_LATENCY_SLOW_CAMERA = 0.5
-GAIN_LENGTH_SLOW_CAMERA = 0.8
-
 ADAPT_GATE_M = 0.4e-3  # steadiness: |d̄_fast − d̄_slow| scale of the gate (m)
 ADAPT_FAR_M = 3e-3  # no update farther than this from the path (m)
 ADAPT_FAST_S, ADAPT_SLOW_S = 0.5, 2.0  # low-pass times of the distances (s)
 ADAPT_WARMUP_S = 2.0  # no update in the first seconds (s)
 LEVER_FILTER_S = 3.0  # time constant of the steady-attitude correction of the steering point (s)
-
-
-def default_predict_latency(time_scale: float) -> float:
-    """The default :attr:`FollowConfig.predict_latency` of a swimmer of time scale σ_T
-    (helixjax.scale): ``PREDICT_LATENCY_SLOW_CAMERA`` when σ_T < 0.5 — a camera at the paper's
-    rate is then over 2× slower relative to the swimmer (abf: 4.2×) and its one-frame latency a
-    sizeable part of the loop's time constant —, else 0 (the paper's loop, unchanged)."""
-    return PREDICT_LATENCY_SLOW_CAMERA if float(time_scale) < SLOW_CAMERA_TIME_SCALE else 0.0
-
-
-def default_gain_length_factor(time_scale: float) -> float:
-    """The factor on the similarity-scaled gain length (the paper's 4 mm × σ_L) of a swimmer of
-    time scale σ_T: ``GAIN_LENGTH_SLOW_CAMERA`` where the latency predictor is on by default
-    (σ_T < 0.5: with the stale pose carried forward the loop can be run faster than at
-    similarity), else 1 (the paper's gains)."""
-    return GAIN_LENGTH_SLOW_CAMERA if float(time_scale) < SLOW_CAMERA_TIME_SCALE else 1.0
 
 
 def init_follow_state(state0: PlantState, s0_m=0.0, config: FollowConfig = FollowConfig(), phase0_rad=0.0) -> FollowState:
@@ -166,10 +132,8 @@ def make_follow_controller(path, config: FollowConfig, frame_period_s: float, co
     table (coils.limited_field_fn, merged by the rollout) — or, with ``coil_limits=False``,
     from the controller (those of the unlimited request).
     """
-    if config.synthesis not in ("paper", "model"):
-        raise ValueError(f"synthesis must be 'paper' or 'model'; got {config.synthesis!r}")
+    base_fn = synthesis_field_fn(check_synthesis(config.synthesis))
     coils = default_coils() if coils is None else coils
-    base_fn = field_at if config.synthesis == "paper" else model_field_at
     field_fn = limited_field_fn(base_fn, coils, smooth=config.smooth) if config.coil_limits else base_fn
     Tf = float(frame_period_s)
 
@@ -209,12 +173,9 @@ def make_follow_controller(path, config: FollowConfig, frame_period_s: float, co
         q = errors_from_pose(frame, s, p_ref, x_B, law.delta_theta_d_rad, law.delta_theta_i_rad)
         out = control_law(law, q, path, fp.speed_m_s, smooth=config.smooth)
         Oy, Oz = out.Omega_y_rad_s, out.Omega_z_rad_s
-        if config.synthesis == "paper":
-            e1, e2 = rotation_basis(x_B)
-            cmd = paper_field(x_B, fp.freq_Hz, fp.B0_T, Oy * e1 + Oz * e2, fp.lam_T_s_per_rad, fs.phase_rad, t_s,
-                              smooth_width=config.smooth_sign_width if config.smooth else None)
-        else:
-            cmd = model_field(fp.model, x_B, fp.freq_Hz, fp.B0_T, Oy, Oz, fs.phase_rad, t_s)
+        cmd = frame_command(config.synthesis, x_B, fp.freq_Hz, fp.B0_T, Oy, Oz, fs.phase_rad, t_s, model=fp.model,
+                            lam_T_s_per_rad=fp.lam_T_s_per_rad,
+                            smooth_width=config.smooth_sign_width if config.smooth else None)
         coil_log = {}  # with limits the field's frame table logs the applied currents; without, the request's
         if not config.coil_limits:
             B, dB = field_and_rate(base_fn, cmd, t_s)

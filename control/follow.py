@@ -40,190 +40,41 @@ import json
 import math
 import os
 import time
-from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from helixjax import paths, presets
+from helixjax.checks import require_float64
 from helixjax.compile_options import fast_compile_options
-from helixjax.scale import swimmer_scale
+from helixjax.error_kinematics import errors_from_pose
+from helixjax.fields import field_at
+from helixjax.figures import plot_trajectories
+from helixjax.rollout import rollout, RolloutConfig
+from helixjax.rotations import body_axes
+from helixjax.scale import brownian_floor_m, swimmer_scale
+from helixjax.swimmer import mobility_at
+from helixjax.vision.camera_model import load_camera_params
+from helixjax.vision.render import geometry_from_info
 
+from .closed_loop import follow_rollout, FollowConfig
+from .io import params_from_model_file, read_gains
+from .law import simulate_kinematic
+from .metrics import (
+    CONVERGED_TOL_M, STEADY_END_MARGIN_M, axes_of_quats, chosen_point_errors, convergence_counts,
+    summarize_errors
+)
 from .on_path import describe_point, on_path_setup
+from .open_loop import open_loop_program
+from .scenarios import (
+    CLOSED_LOOP_DT_SCALE, default_follow_params, default_gains, default_predict_latency, initial_states,
+    make_path
+)
+from .actuation.coils import default_coils, limited_field_fn
+from .actuation.sensing import SensorConfig
 
-__all__ = ["PAPER_PATHS", "make_path", "default_follow_params", "default_gains", "Gains", "run_follow", "summarize_errors"]
-
-PAPER_PATHS = ("line", "helix", "sinusoid")
-FRAME_RATE_HZ = 25.0
-# physics step of the closed loop: 4 × the preset's recommended (open-loop) step, chosen by the
-# accuracy criterion of benchmarks/controller.py — the final positions after 20 s stay within
-# 1 µm of 20 × 2 ms (shm, line, batch 16, same noise draws, float64): 5 × 8 ms deviates by
-# 1.2e-8 m (model synthesis) and 1.9e-7 m (paper); 2 × 20 ms by 6.4e-7 m and 1.6e-5 m
-CLOSED_LOOP_DT_SCALE = 4.0
-STEADY_FROM = 0.5  # steady part: arc length ≥ half the path (convergence from 5 mm takes ~4 length scales)
-
-
-def make_path(name: str, length_scale: float = 1.0):
-    """One of the paper's three reference paths (module docstring), every length × σ_L
-    (``length_scale``, :mod:`helixjax.scale`; 1 = the paper's mm-scale paths)."""
-    from helixjax import paths
-
-    k = float(length_scale)
-    if not (math.isfinite(k) and k > 0):
-        raise ValueError(f"length_scale must be > 0; got {length_scale!r}")
-    if name == "line":
-        return paths.line((0.0, 0.0, 0.0), (1.0, 0.2, 0.1), 0.08 * k)
-    if name == "helix":
-        return paths.helix((0.0, 0.0, 0.0), 0.020 * k, 0.030 * k, 1.0)
-    if name == "sinusoid":
-        d = (math.cos(math.radians(10.0)), 0.0, math.sin(math.radians(10.0)))
-        return paths.inclined_sinusoid((0.0, 0.0, 0.0), d, 0.008 * k, 0.040 * k, 0.080 * k)
-    raise ValueError(f"--path must be one of {PAPER_PATHS}; got {name!r}")
-
-
-class Gains(NamedTuple):
-    """Gains of the law (25)–(29): critically damped with a 4 mm length scale (the paper's swimmer)."""
-
-    kd1_per_m2: float = 1.0 / 0.004**2
-    kt1_per_m: float = 2.0 / 0.004
-    kd2_per_m2: float = 1.0 / 0.004**2
-    kt2_per_m: float = 2.0 / 0.004
-    lam_T_s_per_rad: float | None = None  # None: λ* of synthesis.paper_gain_T_s_per_rad
-
-    def scaled(self, length_scale: float) -> "Gains":
-        """The same loop for a swimmer σ_L times the paper's (kd/σ_L², kt/σ_L; helixjax.scale)."""
-        k = float(length_scale)
-        return self._replace(kd1_per_m2=self.kd1_per_m2 / k**2, kt1_per_m=self.kt1_per_m / k,
-                             kd2_per_m2=self.kd2_per_m2 / k**2, kt2_per_m=self.kt2_per_m / k)
-
-
-def default_gains(scale=None) -> Gains:
-    """The default gains of a swimmer of :class:`helixjax.scale.SwimmerScale` ``scale`` (default
-    the paper's): the paper's critically damped 4 mm loop scaled by σ_L, its length ×
-    :func:`.closed_loop.default_gain_length_factor` (0.8 where the camera is slow for the swimmer
-    and the latency predictor is on, e.g. abf: 4 µm instead of 5 µm)."""
-    from helixjax.scale import SwimmerScale
-
-    from .closed_loop import default_gain_length_factor
-
-    sc = SwimmerScale() if scale is None else scale
-    return Gains().scaled(sc.length * default_gain_length_factor(sc.time))
-
-
-def default_follow_params(model_params, info, freq_Hz=None, gains: Gains = Gains(), delta_theta_i_rad=None,
-                          delta_theta_d_rad=0.0, omega_max_rad_s=2.0, adapt_rate_per_m_s=30.0, scale=None):
-    """FollowParams for a swimmer model: gains (critically damped, 4 mm length scale),
-    compensation inclination from the model at the frequency, nominal speed |v| of the model
-    spinning synchronously at f about the held axis (open_loop.nominal_velocity).
-
-    ``scale``: a :class:`helixjax.scale.SwimmerScale` (default: the paper's, σ = 1).  The
-    rate bound Ω_max (``omega_max_rad_s`` is the paper swimmer's) scales by 1/σ_T, the
-    adaptation rate γ by 1/(σ_L σ_T), the climb bound's gain by 1/σ_L and the loop's internal
-    lengths and times (FollowParams.length_scale, .time_scale) with it; ``gains`` are taken
-    as given (scale them with :meth:`Gains.scaled`)."""
-    from helixjax.scale import SwimmerScale
-
-    sc = SwimmerScale() if scale is None else scale
-    import jax.numpy as jnp
-
-    from helixjax import presets
-
-    from .closed_loop import FollowParams
-    from .law import make_gains
-    from .synthesis import paper_gain_T_s_per_rad
-
-    f = info.operating_frequency_Hz if freq_Hz is None else float(freq_Hz)
-    fso = float(presets.f_step_out_Hz(model_params, info.B0_T))
-    if not 0 < f < fso:
-        raise ValueError(f"--freq-Hz {f} Hz must be in (0, step-out {fso:.3g} Hz) for this swimmer and B0 = {info.B0_T} T")
-    di = float(presets.hold_inclination_rad(model_params, f)) if delta_theta_i_rad is None else float(delta_theta_i_rad)
-    law = make_gains(gains.kd1_per_m2, gains.kt1_per_m, gains.kd2_per_m2, gains.kt2_per_m,
-                     delta_theta_i_rad=di, delta_theta_d_rad=delta_theta_d_rad,
-                     omega_max_rad_s=omega_max_rad_s / sc.time, u1_smooth_m_s=1e-4 * sc.speed,
-                     climb_gain_per_m=1000.0 / sc.length)
-    # total speed along x_d: the model's roll-averaged velocity spinning at f about the held axis
-    from .open_loop import nominal_velocity
-
-    axis = jnp.array([math.cos(di), 0.0, math.sin(di)])
-    v = float(jnp.linalg.norm(nominal_velocity(model_params, f, axis)))
-    lam = float(paper_gain_T_s_per_rad(model_params)) if gains.lam_T_s_per_rad is None else float(gains.lam_T_s_per_rad)
-    if not lam > 0:
-        raise ValueError(f"lam_T_s_per_rad must be > 0; got {lam}")
-    from .closed_loop import centre_of_mobility_offset_m
-
-    return FollowParams(law, jnp.asarray(f), jnp.asarray(info.B0_T), jnp.asarray(lam), jnp.asarray(v), model_params,
-                        jnp.asarray(float(adapt_rate_per_m_s) / (sc.length * sc.time)),
-                        jnp.asarray(centre_of_mobility_offset_m(model_params)),
-                        length_scale=jnp.asarray(sc.length), time_scale=jnp.asarray(sc.time))
-
-
-def initial_states(path, n, rng, offset_m=5e-3, heading_error_rad=math.radians(30.0), delta_theta_i_rad=0.0,
-                   reference_offset_m=0.0, s_start_m=0.01):
-    """Start poses: the controlled point (O_G + ℓ x_B, ℓ = ``reference_offset_m``)
-    ``offset_m`` off the path at arc length ``s_start_m`` (random direction ⊥ tangent), the
-    axis turned by ``heading_error_rad`` (random side) from the tilted tangent."""
-    from helixjax import paths
-
-    fr = jax.tree_util.tree_map(lambda a: a[0], paths.frames_along(path, jnp.asarray([s_start_m])))
-    ang = rng.uniform(0, 2 * np.pi, n)
-    side = rng.choice([-1.0, 1.0], n)
-    roll = rng.uniform(0, 2 * np.pi, n)
-    off = jnp.broadcast_to(jnp.asarray(offset_m, dtype=float), (n,))
-    head = jnp.asarray(heading_error_rad, dtype=float)
-    return _start_poses(fr, jnp.asarray(ang), jnp.asarray(side), jnp.asarray(roll), off, head,
-                        float(delta_theta_i_rad), float(reference_offset_m))
-
-
-@jax.jit
-def _start_poses(fr, ang, side, roll, offset_m, heading_error_rad, delta_theta_i_rad, reference_offset_m):
-    """:func:`initial_states` from its random draws (one compiled program)."""
-    from helixjax import rotations
-    from helixjax.heading import axis_from_disturbance
-    from helixjax.plant import PlantState
-
-    off = jnp.cos(ang)[None] * fr.y_F[:, None] + jnp.sin(ang)[None] * fr.z_F[:, None]
-    p_ref = fr.point[:, None] + offset_m[None] * off
-    td0, ti0 = rotations.angles_from_axis(axis_from_disturbance(fr.x_F, 0.0, delta_theta_i_rad))
-    q0 = rotations.quat_from_angles(td0 + side * heading_error_rad, jnp.full(ang.shape, ti0), roll)
-    x_B = rotations.body_axes(q0)[0]
-    return PlantState(p_ref - reference_offset_m * x_B, q0)
-
-
-CONVERGED_TOL_M = 0.5e-3
-
-
-STEADY_END_MARGIN_M = 2e-3  # the steady part ends this far before the path's end (× σ_L)
-
-
-def convergence_counts(q, L_m, tol_m=CONVERGED_TOL_M, end_margin_m=STEADY_END_MARGIN_M):
-    """``(swimmers_in_steady_part, converged)`` for errors ``q`` (T, 5, N): a swimmer is in the
-    steady part once its arc length reaches STEADY_FROM · L; it has converged when its distance
-    |d| stays below ``tol_m`` over the second half of its frames in the steady part (the end
-    of the run, before it leaves the path's end)."""
-    s = q[:, 0]
-    dist = np.hypot(q[:, 1], q[:, 3])
-    steady = (s >= STEADY_FROM * L_m) & (s <= L_m - end_margin_m)
-    reached = np.asarray(s.max(axis=0) >= STEADY_FROM * L_m)
-    ok = np.zeros(q.shape[-1], dtype=bool)
-    for i in np.nonzero(reached & steady.any(axis=0))[0]:
-        idx = np.nonzero(steady[:, i])[0]
-        late = idx[len(idx) // 2:]
-        ok[i] = bool(np.all(dist[late, i] < tol_m)) and bool(np.all(np.isfinite(q[late, :, i])))
-    return int(reached.sum()), int(ok.sum())
-
-
-def summarize_errors(q, L_m, prefix="", end_margin_m=STEADY_END_MARGIN_M):
-    """Table 2 measures over the steady part; ``q`` an (T, 5, N) array (s, d_y, θde, d_z, θie)."""
-    s = q[:, 0]
-    steady = (s >= STEADY_FROM * L_m) & (s <= L_m - end_margin_m)
-    out = {}
-    for name, k in (("d_y_m", 1), ("d_z_m", 3), ("theta_de_rad", 2), ("theta_ie_rad", 4)):
-        vals = q[:, k][steady]
-        out[f"{prefix}rms_{name}"] = float(np.sqrt(np.mean(vals**2))) if vals.size else float("nan")
-        out[f"{prefix}sd_{name}"] = float(np.std(vals)) if vals.size else float("nan")
-    out[f"{prefix}steady_frames"] = int(steady.sum())
-    return out
-
+__all__ = ["run_follow", "write_reference_csv"]
 
 def run_follow(path_name="line", preset="shm", plant="magnetic", open_loop=False, batch=4, seed=0, out="out/follow",
                synthesis="model", model_file=None, gains_file=None, duration_s=None, freq_Hz=None,
@@ -247,15 +98,7 @@ def run_follow(path_name="line", preset="shm", plant="magnetic", open_loop=False
     forward by the last command before steering (:class:`.closed_loop.FollowConfig`); default
     :func:`.closed_loop.default_predict_latency` of the swimmer (0.5 for abf, 0 for the paper's).
     """
-    import jax
-    import jax.numpy as jnp
-
-    jax.config.update("jax_enable_x64", True)
-    from helixjax import paths, presets
-    from helixjax.rollout import RolloutConfig
-
-    from .closed_loop import FollowConfig, default_predict_latency
-
+    require_float64("run_follow")
     if sensing not in ("gaussian", "camera"):
         raise ValueError(f"--sensing must be 'gaussian' or 'camera'; got {sensing!r}")
     if sensing == "camera" and cameras is None:
@@ -280,25 +123,18 @@ def run_follow(path_name="line", preset="shm", plant="magnetic", open_loop=False
     L = float(paths.length_m(path))
     model_params = true_params
     if model_file is not None:
-        from .model_io import params_from_model_file
-
         # the identified mobility drives the synthesis; the compensation inclination is that
         # model's hold angle at THIS run's frequency (the file's δθi holds at the logs' own
         # operating frequency, generally another one)
         model_params, _ = params_from_model_file(model_file, true_params)
     gains = default_gains(sc)
     if gains_file is not None:
-        from .gains_io import read_gains
-
         gains = read_gains(gains_file)
     fp = default_follow_params(model_params, info, freq_Hz, gains, scale=sc)
     # the kinematic plant is a point: nothing to displace
     fp, on = on_path_setup(path, fp, "centre-of-mobility" if plant == "kinematic" else on_path, info,
                            length_scale=sc.length)
     if sensing == "camera":
-        from helixjax.vision.camera_model import load_camera_params
-        from helixjax.vision.render import geometry_from_info
-
         g = geometry_from_info(info)  # the head centre: `helixjax track`'s point
         fp = fp._replace(camera=load_camera_params(cameras, tracked_point_offset_m=g.head_centre_x_m,
                                                    axis_lever_m=g.head_centre_x_m - g.tail_start_x_m))
@@ -326,14 +162,9 @@ def run_follow(path_name="line", preset="shm", plant="magnetic", open_loop=False
     di, dd = float(fp.law.delta_theta_i_rad), float(fp.law.delta_theta_d_rad)
     t0 = time.perf_counter()
     if plant == "kinematic":
-        from .law import simulate_kinematic
-
         def one(st):
-            from helixjax.rotations import body_axes
-
             s0 = paths.project(path, st.position_m, jnp.asarray(0.005))
             x_B = body_axes(st.quat)[0]
-            from helixjax.error_kinematics import errors_from_pose
 
             return jnp.stack(errors_from_pose(paths.frame_at(path, s0), s0, st.position_m, x_B, 0.0, di))
 
@@ -348,16 +179,12 @@ def run_follow(path_name="line", preset="shm", plant="magnetic", open_loop=False
         log = None
     else:
         if open_loop:
-            from .open_loop import open_loop_program
-
             state0 = initial_states(path, batch, rng, offset_m=0.0, heading_error_rad=0.0, delta_theta_i_rad=di,
                                     reference_offset_m=o, s_start_m=s_start)
             plan = open_loop_program(steer, model_params, info.B0_T, float(fp.freq_Hz), n_frames / fr,
                                      delta_theta_i_rad=di)
             traj = _open_loop_jit(params_b, state0, plan.program, key, cfg)
         else:
-            from .sensing import SensorConfig
-
             # camera noise at the swimmer's scale (50 µm at the paper's: microscope resolution for abf)
             sensor = SensorConfig(model=sensing, camera_rate_Hz=fr).scaled(sc.length)
             fcfg = FollowConfig(synthesis=synthesis, sensor=sensor, predict_latency=float(predict_latency))
@@ -366,7 +193,7 @@ def run_follow(path_name="line", preset="shm", plant="magnetic", open_loop=False
         P = np.asarray(traj.position_m)
         Qt = np.asarray(traj.quat)
         t = np.asarray(traj.t_s)
-        X = np.asarray(_axes_of_quats(traj.quat))  # x_B (T, 3, N)
+        X = np.asarray(axes_of_quats(traj.quat))  # x_B (T, 3, N)
         log = traj.log
         if log is not None:
             # the true and the measured poses in one call (one compiled program): the measured
@@ -374,10 +201,10 @@ def run_follow(path_name="line", preset="shm", plant="magnetic", open_loop=False
             N = P.shape[-1]
             Pm = np.concatenate([P[:1], np.asarray(log["measured_position_m"])], axis=0)
             Xm = np.concatenate([X[:1], np.asarray(log["measured_axis"])], axis=0)
-            q = _chosen_errors(path, on, np.concatenate([P, Pm], -1), np.concatenate([X, Xm], -1), dd, di)
+            q = chosen_point_errors(path, on, np.concatenate([P, Pm], -1), np.concatenate([X, Xm], -1), dd, di)
             qtrue, qmeas = q[..., :N], q[1:, :, N:]
         else:
-            qtrue = _chosen_errors(path, on, P, X, dd, di)
+            qtrue = chosen_point_errors(path, on, P, X, dd, di)
             qmeas = qtrue[1:]
     wall = time.perf_counter() - t0
     summary = {"path": path_name, "preset": preset, "plant": plant, "open_loop": bool(open_loop),
@@ -399,10 +226,6 @@ def run_follow(path_name="line", preset="shm", plant="magnetic", open_loop=False
     summary.update(summarize_errors(qtrue[1:], L, end_margin_m=em))
     summary["rms_distance_m"] = float(math.hypot(summary["rms_d_y_m"], summary["rms_d_z_m"]))
     if info.brownian:
-        from helixjax.scale import brownian_floor_m
-
-        from helixjax.swimmer import mobility_at
-
         floor = brownian_floor_m(np.asarray(mobility_at(true_params))[:3, :3], info.temperature_K, 1.0 / fr)
         summary.update(brownian_floor_m=floor, rms_distance_over_brownian_floor=summary["rms_distance_m"] / floor)
     reached, conv = convergence_counts(qtrue[1:], L, tol_m=tol, end_margin_m=em)
@@ -431,10 +254,6 @@ _JIT_CACHE = {}
 
 
 def _closed_loop_jit(params, state0, fp, path, cfg, fcfg, key):
-    import jax
-
-    from .closed_loop import follow_rollout
-
     if "closed" not in _JIT_CACHE:
         # the classic fusion emitters: the closed loop compiled 7-37 % faster, run time within the
         # VM's drift (benchmarks/README.md, "Compile options")
@@ -444,13 +263,6 @@ def _closed_loop_jit(params, state0, fp, path, cfg, fcfg, key):
 
 
 def _open_loop_jit(params, state0, program, key, cfg):
-    import jax
-
-    from helixjax.fields import field_at
-    from helixjax.rollout import rollout
-
-    from .coils import default_coils, limited_field_fn
-
     if "open" not in _JIT_CACHE:
         ffn = limited_field_fn(field_at, default_coils())
         _JIT_CACHE["open"] = jax.jit(lambda p, s, c, k, cfg: rollout(p, s, cfg, command=c, field_fn=ffn, key=k),
@@ -458,39 +270,8 @@ def _open_loop_jit(params, state0, program, key, cfg):
     return _JIT_CACHE["open"](params, state0, program, key, cfg=cfg)
 
 
-@jax.jit
-def _axes_of_quats(quat):
-    """x_B (T, 3, N) of the quaternions (T, 4, N)."""
-    from helixjax.rotations import body_axes
-
-    return jnp.moveaxis(body_axes(jnp.moveaxis(quat, 1, 0))[0], 0, 1)
-
-
-def _chosen_errors(path, on, P, X, dd, di):
-    """(T, 5, N) errors of the chosen point O_G + o x_B on the reference (numpy), the angles
-    against the steady attitude (:func:`helixjax.steering_path.steady_angle_errors`)."""
-    import jax
-    import jax.numpy as jnp
-
-    from helixjax.steering_path import steady_angle_errors
-
-    from .closed_loop import point_errors
-
-    if "point_errors" not in _JIT_CACHE:
-        _JIT_CACHE["point_errors"] = jax.jit(jax.vmap(
-            lambda path, p, x, dd, di: jnp.stack(point_errors(path, p, x, dd, di), axis=1),
-            in_axes=(None, -1, -1, None, None), out_axes=-1))
-    q = _JIT_CACHE["point_errors"](path, jnp.asarray(P + on.offset_m * X), jnp.asarray(X), dd, di)
-    return steady_angle_errors(np.asarray(q), on.steering)
-
-
 def _positions_from_q(path, q):
     """p = r(s) + d_y y_F + d_z z_F for a (T, 5) error trajectory (kinematic plant)."""
-    import jax
-    import jax.numpy as jnp
-
-    from helixjax import paths
-
     def one(row):
         fr = paths.frame_at(path, row[0])
         return fr.point + row[1] * fr.y_F + row[3] * fr.z_F
@@ -503,8 +284,6 @@ REFERENCE_SPACING_M = 0.5e-3  # reference.csv: at most this far between samples
 
 def write_reference_csv(path_csv, path):
     """reference.csv (``s_m,x_m,y_m,z_m``): the reference sampled every ≤ 0.5 mm of arc."""
-    from helixjax import paths
-
     L = float(paths.length_m(path))
     n = max(2, int(math.ceil(L / REFERENCE_SPACING_M)) + 1)
     r = np.asarray(paths.sample(path, n))
@@ -514,8 +293,6 @@ def write_reference_csv(path_csv, path):
 
 
 def _write(out, summary, path, t, P, qtrue, qmeas, log, P_on=None, point_label="O_G"):
-    from helixjax.figures import plot_trajectories
-
     os.makedirs(out, exist_ok=True)
     T, _, N = P.shape
     cols = [np.repeat(np.arange(N), T), np.tile(t, N)]

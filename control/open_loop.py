@@ -40,17 +40,17 @@ import jax.numpy as jnp
 
 from helixjax.fields import FieldTable
 from helixjax.heading import axis_from_disturbance
+from helixjax.paths import frame_at, length_m
 from helixjax.presets import hold_inclination_rad
 from helixjax.swimmer import SwimmerParams, mobility_at
 
-from .profiles import ConstantProfile, FrequencyLimits, RectangularProfile, SineSumProfile, frequency_at
+from .actuation.profiles import ConstantProfile, FrequencyLimits, RectangularProfile, SineSumProfile, frequency_at
 
 __all__ = ["OpenLoopPlan", "nominal_velocity", "open_loop_program", "program_axis"]
 
 
 class OpenLoopPlan(NamedTuple):
     """The precomputed program and the nominal motion it was planned for (knot axis first)."""
-
     program: FieldTable  # play with field_at / rollout(command=program)
     t_s: jnp.ndarray  # (K,)
     s_m: jnp.ndarray  # (K,) planned arc length
@@ -89,8 +89,6 @@ def _as_profile(profile_or_freq):
 
 def program_axis(path, s_m, delta_theta_d_rad, delta_theta_i_rad):
     """Field axis at arc length ``s_m``: the tangent x_F tilted by (δθd, δθi) (heading.py)."""
-    from helixjax.paths import frame_at
-
     return axis_from_disturbance(frame_at(path, s_m).x_F, delta_theta_d_rad, delta_theta_i_rad)
 
 
@@ -117,8 +115,6 @@ def open_loop_program(path, params: SwimmerParams, B0_T, profile, duration_s, *,
 
 @partial(jax.jit, static_argnames=("n", "dt"))
 def _plan(path, params, B0_T, profile, s0, delta_i, dd, phase0_rad, *, n, dt):
-    from helixjax.paths import frame_at, length_m
-
     t = dt * jnp.arange(n, dtype=B0_T.dtype)
     L = length_m(path)
 

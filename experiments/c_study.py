@@ -46,13 +46,14 @@ def run_c_study(model_file, out="out/c_study", batch=2, seed=0, paths=None):
     jax.config.update("jax_enable_x64", True)
     from helixjax.control import follow as F
 
+    from helixjax.control import scenarios as S
     from .demo import true_swimmer
 
     os.makedirs(out, exist_ok=True)
     truth, info = true_swimmer()
     true_file = _true_model_file(os.path.join(out, "true_model.json"), truth, info)
     plant_fn = lambda p: p._replace(mobility_ref=truth.mobility_ref)  # noqa: E731
-    paths = paths or F.PAPER_PATHS
+    paths = paths or S.PAPER_PATHS
     runs = {"C = I (paper)": dict(synthesis="paper", model_file=model_file),
             "identified C": dict(synthesis="model", model_file=model_file),
             "true C": dict(synthesis="model", model_file=true_file)}

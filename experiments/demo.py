@@ -65,6 +65,7 @@ def run_demo(out="out/demo", seed=0, duration_s=60.0, progress=True, tune_steps=
     jax.config.update("jax_enable_x64", True)
     from helixjax import logs as logs_io
     from helixjax.control import follow as F
+    from helixjax.control import scenarios as S
     from helixjax.identify import FitConfig, design_excitation, fit_logs, simulate_log, truth_dict, write_program
     from helixjax.model_file import write_model
 
@@ -120,13 +121,13 @@ def run_demo(out="out/demo", seed=0, duration_s=60.0, progress=True, tune_steps=
     t0 = time.perf_counter()
     gains_path = os.path.join(out, "gains.json")
     with ThreadPoolExecutor(max_workers=1) as pool:
-        default_runs = pool.submit(lambda: {name: follow(name, None, False) for name in F.PAPER_PATHS})
+        default_runs = pool.submit(lambda: {name: follow(name, None, False) for name in S.PAPER_PATHS})
         _tune(model_path, gains_path, seed, progress, tune_steps, preset)
         t_tune = time.perf_counter() - t0
         _stage("tune", t0)
         # 4. follow the three paths on the TRUE swimmer with the identified model and tuned gains
         t0 = time.perf_counter()
-        rows = {name: follow(name, gains_path, True) for name in F.PAPER_PATHS}
+        rows = {name: follow(name, gains_path, True) for name in S.PAPER_PATHS}
         rows_default = default_runs.result()
     _stage("follow (3 paths; the default-gains runs during tune)", t0)
 

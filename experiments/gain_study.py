@@ -40,8 +40,8 @@ def run_gain_study(out_dir, gains_file=None, preset="shm", kd_scales=(0.25, 1.0,
     from helixjax.rollout import RolloutConfig
 
     from helixjax.control.closed_loop import FollowConfig, follow_rollout, true_errors
-    from helixjax.control.follow import (CLOSED_LOOP_DT_SCALE, FRAME_RATE_HZ, Gains, default_follow_params,
-                                         initial_states, make_path)
+    from helixjax.control.scenarios import CLOSED_LOOP_DT_SCALE, FRAME_RATE_HZ, default_follow_params, initial_states, make_path
+    from helixjax.control.law import Gains
     from helixjax.control.on_path import on_path_setup
 
     kd_scales, kt_scales = tuple(float(x) for x in kd_scales), tuple(float(x) for x in kt_scales)
@@ -51,7 +51,7 @@ def run_gain_study(out_dir, gains_file=None, preset="shm", kd_scales=(0.25, 1.0,
         raise ValueError("n_starts must be ≥ 1 and horizon_s > 0")
     tuned = None
     if gains_file is not None:
-        from helixjax.control.gains_io import read_gains
+        from helixjax.control.io import read_gains
 
         tuned = read_gains(gains_file)
     path = make_path("line")

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["scalar", "output_path"]
+__all__ = ["scalar", "output_path", "require_float64"]
 
 
 def scalar(name, x, *, positive=False, nonneg=False):
@@ -52,3 +52,14 @@ def output_path(path, option, *, folder=False, default_name=None):
     if not os.access(anc, os.W_OK | os.X_OK) or (p.exists() and not os.access(p, os.W_OK)):
         raise ValueError(f"{option} {path}: {p if p.exists() else anc} is not writable")
     return p
+
+
+def require_float64(what: str) -> None:
+    """ValueError unless JAX computes in float64 (``jax_enable_x64``): the closed loop, the tuner
+    and the fits are float64 programs, and a silent float32 run would give other numbers.  The
+    ``helixjax`` subcommands switch it on; a library caller does so once, before any JAX work."""
+    import jax
+
+    if not jax.config.read("jax_enable_x64"):
+        raise ValueError(f"{what} computes in float64: call jax.config.update('jax_enable_x64', True) before any "
+                         "JAX computation (the helixjax command does this)")

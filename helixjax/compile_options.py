@@ -8,7 +8,7 @@ options shorten it without a measurable run-time cost:
   fusion emitters: −25 … −30 % compile time of the identification Jacobian
   (docs/identify.md, benchmarks/identify_fit.py);
 * ``xla_llvm_disable_expensive_passes = True`` — skips LLVM's costliest passes; the gain
-  tuner's choice (control/tune.py ``COMPILER_OPTIONS``, benchmarks/tune_gradient.py).
+  tuner's choice (control/tune/ ``COMPILER_OPTIONS``, benchmarks/tune_gradient.py).
 
 The options are only used where this jaxlib knows them (checked once by compiling a
 trivial program): an unknown option is an error in XLA, so an older/newer jaxlib falls

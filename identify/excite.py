@@ -93,7 +93,7 @@ def design_excitation(params: SwimmerParams, *, B0_T, duration_s=60.0, fractions
     """Field program exciting C, D and A (see the module docstring); ValueError past coil limits.
 
     ``params`` the design model (one swimmer, at its actual viscosity), ``B0_T`` the
-    field amplitude.  With ``coils`` (a :class:`helixjax.control.coils.HelmholtzCoils`, or
+    field amplitude.  With ``coils`` (a :class:`helixjax.control.actuation.coils.HelmholtzCoils`, or
     ``"default"``) the program is checked against the coil current/voltage limits.
     """
     if not duration_s > 0 or not B0_T > 0:
@@ -140,7 +140,7 @@ def design_excitation(params: SwimmerParams, *, B0_T, duration_s=60.0, fractions
     prog = field_table(np.array(knots_t), np.array(knots_f), np.full(len(knots_t), float(B0_T)), np.array(knots_ax).T)
     if coils is not None:
         try:
-            from helixjax.control.coils import check_field_program, default_coils
+            from helixjax.control.actuation.coils import check_field_program, default_coils
         except ImportError:  # pragma: no cover - control layer not installed
             check_field_program = None
         if check_field_program is not None:

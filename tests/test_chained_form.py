@@ -10,7 +10,7 @@ import pytest  # noqa: E402
 
 from helixjax import paths  # noqa: E402
 from helixjax.error_kinematics import ErrorState, error_rates, paper_eq9  # noqa: E402
-from helixjax.control import chained_form as cf  # noqa: E402
+from helixjax.control.law import chained_form as cf  # noqa: E402
 
 V = 0.0025  # m/s
 

@@ -9,6 +9,8 @@ import pytest
 
 from helixjax import presets
 from helixjax.control import follow as F
+from helixjax.control.law import Gains
+from helixjax.control import scenarios as S
 from helixjax.control.closed_loop import FollowConfig, follow_rollout
 from helixjax.rollout import RolloutConfig
 
@@ -42,11 +44,11 @@ def test_closed_loop_beats_open_loop(plant_fn):
 
 def test_batch_of_1024_matches_single_runs():
     params, info = presets.preset("shm")
-    path = F.make_path("line")
-    fp = F.default_follow_params(params, info)
+    path = S.make_path("line")
+    fp = S.default_follow_params(params, info)
     rng = np.random.default_rng(3)
     n = 1024
-    st = F.initial_states(path, n, rng, delta_theta_i_rad=float(fp.law.delta_theta_i_rad),
+    st = S.initial_states(path, n, rng, delta_theta_i_rad=float(fp.law.delta_theta_i_rad),
                           reference_offset_m=float(fp.reference_offset_m))
     visc = jnp.asarray(info.viscosity_Pa_s * rng.uniform(0.9, 1.1, n))
     cfg = RolloutConfig(dt_s=0.002, substeps=20, n_frames=12)
@@ -63,15 +65,15 @@ def test_batch_of_1024_matches_single_runs():
 
 def test_bad_input_errors():
     with pytest.raises(ValueError, match="--path must be one of"):
-        F.make_path("spiral")
+        S.make_path("spiral")
     with pytest.raises(ValueError, match="name must be one of"):
         F.run_follow("line", preset="nanobot", write=False)
     params, info = presets.preset("shm")
     with pytest.raises(ValueError, match="kd1_per_m2"):
-        F.default_follow_params(params, info, gains=F.Gains(kd1_per_m2=-1.0))
+        S.default_follow_params(params, info, gains=Gains(kd1_per_m2=-1.0))
     with pytest.raises(ValueError, match="step-out"):
-        F.default_follow_params(params, info, freq_Hz=2.0 * info.step_out_Hz)
-    from helixjax.control.coils import check_field_program, default_coils
+        S.default_follow_params(params, info, freq_Hz=2.0 * info.step_out_Hz)
+    from helixjax.control.actuation.coils import check_field_program, default_coils
     from helixjax.fields import rotating_field
 
     with pytest.raises(ValueError, match="limit"):

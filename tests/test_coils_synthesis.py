@@ -11,12 +11,12 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 
-from helixjax.fields import RotatingField, field_at, field_table, rotating_field  # noqa: E402
+from helixjax.fields import RotatingField, field_at, field_table, rotating_field, rotation_basis  # noqa: E402
 from helixjax.plant import PlantState  # noqa: E402
 from helixjax.presets import preset  # noqa: E402
 from helixjax.rollout import RolloutConfig, rollout  # noqa: E402
 from helixjax.rotations import angles_from_axis, axis_from_angles, rotate  # noqa: E402
-from helixjax.control import coils as cl  # noqa: E402
+from helixjax.control.actuation import coils as cl  # noqa: E402
 from helixjax.control import synthesis as sy  # noqa: E402
 
 MU0 = 4e-7 * math.pi
@@ -177,8 +177,8 @@ def test_paper_field_geometry_and_phase_continuity():
         np.testing.assert_allclose(Bpar, cmd.parallel_T, atol=1e-16)  # B∥ along x_B
         np.testing.assert_allclose(jnp.linalg.norm(Bperp), B0, rtol=1e-12)  # |B⊥| = B0, ⊥ x_B
     np.testing.assert_allclose(
-        field_at(cmd, t) - cmd.parallel_T * x, B0 * (jnp.cos(phase) * sy.rotation_basis(x)[0]
-                                                     + jnp.sin(phase) * sy.rotation_basis(x)[1]), atol=1e-16)
+        field_at(cmd, t) - cmd.parallel_T * x, B0 * (jnp.cos(phase) * rotation_basis(x)[0]
+                                                     + jnp.sin(phase) * rotation_basis(x)[1]), atol=1e-16)
     # the next frame continues the phase: same B⊥ at the boundary
     T = 0.04
     nxt = sy.paper_field(x, f, B0, Om, 1e-3, sy.advance_phase(phase, f, T), t_s=t + T)
@@ -298,12 +298,12 @@ def test_model_synthesis_closed_form_turn_average_and_wobble(shm):
     x = axis_from_angles(0.4, 0.5)
     f, Oy, Oz = 2.3, 0.17, -0.23
     cmd = sy.model_field(params, x, f, info.B0_T, Oy, Oz, 0.4, 1.0)
-    e1, e2 = sy.rotation_basis(x)
+    e1, e2 = rotation_basis(x)
     psis = 2 * np.pi * (np.arange(64) + 0.5) / 64
 
     def transverse(psi):
-        R, _, _ = sy._magnet_frame(x, psi)
-        w = sy._torques(R, cmd.torque_steer_N_m, cmd.spin_rad_s, cmd.mobility_C, cmd.coupling_DT,
+        R, _, _ = sy.model._magnet_frame(x, psi)
+        w = sy.model._torques(R, cmd.torque_steer_N_m, cmd.spin_rad_s, cmd.mobility_C, cmd.coupling_DT,
                         cmd.force_N, cmd.torque_N_m)[2]
         return w - jnp.dot(w, x) * x
 
@@ -386,14 +386,14 @@ def test_frame_tables_equal_pointwise_field_and_rate(shm):
 def test_rollout_with_frame_table_equals_pointwise_field(shm):
     """A closed-loop rollout whose field_fn carries a frame table (model synthesis, coil limits)
     gives the trajectory and coil log of the same field evaluated node by node."""
-    from helixjax.control import follow as F
+    from helixjax.control import scenarios as S
     from helixjax.control.closed_loop import FollowConfig, follow_rollout
     from helixjax.control import closed_loop as CL
 
     params, info = shm
-    path = F.make_path("helix")
-    fp = F.default_follow_params(params, info)
-    st = F.initial_states(path, 3, np.random.default_rng(0), delta_theta_i_rad=float(fp.law.delta_theta_i_rad))
+    path = S.make_path("helix")
+    fp = S.default_follow_params(params, info)
+    st = S.initial_states(path, 3, np.random.default_rng(0), delta_theta_i_rad=float(fp.law.delta_theta_i_rad))
     rcfg = RolloutConfig(dt_s=0.008, substeps=5, n_frames=30)
     run = lambda: follow_rollout(params, st, fp, path, rcfg, FollowConfig("model"), key=jax.random.PRNGKey(2))  # noqa: E731
     tr = run()

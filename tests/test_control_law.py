@@ -11,7 +11,7 @@ from scipy.linalg import expm  # noqa: E402
 
 from helixjax import paths  # noqa: E402
 from helixjax.error_kinematics import ErrorState  # noqa: E402
-from helixjax.control import chained_form as cf  # noqa: E402
+from helixjax.control.law import chained_form as cf  # noqa: E402
 from helixjax.control import law  # noqa: E402
 
 V = 0.0025  # m/s, as in the paper's experiments (mm/s scale)

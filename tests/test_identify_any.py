@@ -184,7 +184,7 @@ def test_too_heavy_to_hold_altitude_writes_null_angles(three, tmp_path):
     M = sw.mobility
     assert abs(obj["fit"]["values"]["C11"] / M[3, 3] - 1) < 0.05 and rc in (0, 3)
     # the reader and the controller's model reader accept it
-    from helixjax.control.model_io import params_from_model_file
+    from helixjax.control.io import params_from_model_file
     from helixjax.model_file import read_model
     from helixjax.swimmer import make_swimmer
 

@@ -7,7 +7,9 @@ import numpy as np
 import pytest
 
 from helixjax import paths, presets
-from helixjax.control.follow import PAPER_PATHS, Gains, make_path, run_follow
+from helixjax.control.scenarios import PAPER_PATHS, make_path
+from helixjax.control.law import Gains
+from helixjax.control.follow import run_follow
 from helixjax.scale import swimmer_scale
 
 
@@ -49,7 +51,7 @@ def test_latency_predictor_brings_the_abf_sinusoid_towards_the_floor():
     steering on the stale pose it stays ~7× the Brownian floor and never converges; with the
     pose carried over the latency by the last command (abf's default) it converges and the RMS
     halves.  Both runs share seed and noise; the line is not made worse (test above, default on)."""
-    from helixjax.control.closed_loop import default_predict_latency
+    from helixjax.control.scenarios import default_predict_latency
 
     _, info = presets.preset("abf")
     assert default_predict_latency(swimmer_scale(info).time) > 0 and default_predict_latency(1.0) == 0.0

@@ -19,6 +19,7 @@ from helixjax import paths
 from helixjax.heading import axis_from_disturbance
 from helixjax.steering_path import steering_path
 from helixjax.control import follow as F
+from helixjax.control import scenarios as S
 from helixjax.control.on_path import body_extent_m, chosen_offset_m
 
 jax.config.update("jax_enable_x64", True)
@@ -55,7 +56,7 @@ def test_circle_tractrix_steady_radius(lever):
 def test_steering_point_moving_along_its_path_keeps_the_chosen_point_on_the_reference():
     """Independent of the integrator: walk the steering path's own spline, axis = the
     δ-tilted tangent of that spline, and measure the chosen point's distance to the sinusoid."""
-    ref = F.make_path("sinusoid")
+    ref = S.make_path("sinusoid")
     lever, dd, di = 8.5e-3, 0.05, 0.8
     sp = steering_path(ref, lever, dd, di)
     Lc = float(paths.length_m(sp.path))

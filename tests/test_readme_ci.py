@@ -23,8 +23,43 @@ def test_ci_runs_exactly_the_readme_test_command():
 def test_no_top_level_identify_or_control_module():
     text = (ROOT / "pyproject.toml").read_text()
     assert '"helixjax.identify" = "identify"' in text and '"helixjax.control" = "control"' in text
-    pkgs = re.search(r"packages = \[(.*?)\]", text).group(1)
+    pkgs = re.search(r"packages = \[(.*?)\]", text, re.S).group(1)
     assert all(p.strip().strip('"').startswith("helixjax") for p in pkgs.split(","))
+
+
+def test_every_package_directory_is_installed():
+    """A subpackage missing from pyproject's explicit list would be absent from a wheel."""
+    text = (ROOT / "pyproject.toml").read_text()
+    listed = {p.strip().strip('"') for p in re.search(r"packages = \[(.*?)\]", text, re.S).group(1).split(",")}
+    roots = {"helixjax": "helixjax", "identify": "helixjax.identify", "control": "helixjax.control",
+             "experiments": "helixjax.experiments"}
+    found = set()
+    for d, name in roots.items():
+        for init in (ROOT / d).rglob("__init__.py"):
+            rel = init.parent.relative_to(ROOT / d).parts
+            found.add(".".join((name,) + rel))
+    assert found <= listed, sorted(found - listed)
+
+
+# control/'s concepts, each importing only from lower ranks or from inside its own concept
+CONTROL_RANK = {"law": 0, "synthesis": 0, "actuation": 0, "closed_loop": 1, "open_loop": 1, "on_path": 1, "io": 1,
+                "scenarios": 2, "metrics": 2, "tune": 3, "follow": 4, "cli": 5}
+
+
+def test_control_layers_import_downwards():
+    for f in (ROOT / "control").rglob("*.py"):
+        parts = f.relative_to(ROOT / "control").with_suffix("").parts
+        if parts == ("__init__",):
+            continue
+        own = parts[0]
+        src = f.read_text()
+        targets = re.findall(r"^\s*from\s+helixjax\.control\.(\w+)", src, re.M)
+        depth = len(parts) - 1  # dots that climb to control/ from this file's package
+        for dots, mod in re.findall(r"^\s*from\s+(\.+)(\w*)", src, re.M):
+            if len(dots) == depth + 1 and mod:
+                targets.append(mod)
+        for t in targets:
+            assert t == own or CONTROL_RANK[t] < CONTROL_RANK[own], (str(f.relative_to(ROOT)), t)
 
 
 def test_core_imports_nothing_from_upper_layers():
@@ -54,3 +89,21 @@ def test_persistent_compile_cache_switch(tmp_path):
     env["HELIXJAX_COMPILE_CACHE"] = "0"
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True).stdout
     assert out.strip().splitlines()[-1] == "None"
+
+
+def test_jobs_refuse_float32_with_a_clear_error():
+    """The dtype is switched in the CLI layer; a library caller that forgot it gets told, not a float32 run."""
+    import subprocess
+    import sys
+
+    code = ("from helixjax.control.follow import run_follow\n"
+            "from helixjax.control.tune import DEFAULTS, setup\n"
+            "for f in (lambda: run_follow('line', write=False), lambda: setup(DEFAULTS)):\n"
+            "    try:\n"
+            "        f()\n"
+            "    except ValueError as e:\n"
+            "        print('ERR', e)\n")
+    env = {k: v for k, v in __import__("os").environ.items() if k != "JAX_ENABLE_X64"}
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, env=env).stdout
+    lines = [line for line in out.splitlines() if line.startswith("ERR")]
+    assert len(lines) == 2 and all("jax_enable_x64" in line for line in lines), out

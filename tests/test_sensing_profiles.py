@@ -18,8 +18,8 @@ from helixjax.presets import preset  # noqa: E402
 from helixjax.rollout import RolloutConfig, rollout, simulate_open_loop  # noqa: E402
 from helixjax.rotations import angles_from_axis, axis_from_angles, quat_from_angles  # noqa: E402
 from helixjax.control import open_loop as ol  # noqa: E402
-from helixjax.control import profiles as pr  # noqa: E402
-from helixjax.control import sensing as se  # noqa: E402
+from helixjax.control.actuation import profiles as pr  # noqa: E402
+from helixjax.control.actuation import sensing as se  # noqa: E402
 from helixjax.control import synthesis as sy  # noqa: E402
 
 

@@ -1,8 +1,8 @@
-"""Gain tuning (control/tune.py): gradient vs finite differences on the smooth surrogate,
+"""Gain tuning (control/tune/): gradient vs finite differences on the smooth surrogate,
 the (ωn, ζ) parametrisation (T1) and the climb bound (T2)–(T3) against the second-order
 error dynamics of Proposition 4.1, a short run lowers the training objective, the validated
 result does not raise the late-time RMS over the start, bad inputs fail before compiling,
-gains.json round trip through gains_io and `follow`.
+gains.json round trip through control.io and `follow`.
 
 Kept small (2 scenarios, 0.6 s training horizon, 1 s evaluation) — one gradient compile
 shared by the tests (Tuner cache), the paper synthesis (smaller program than the
@@ -20,7 +20,7 @@ jax = pytest.importorskip("jax")
 jax.config.update("jax_enable_x64", True)
 
 from helixjax.control import tune as T  # noqa: E402
-from helixjax.control.follow import Gains  # noqa: E402
+from helixjax.control.law import Gains  # noqa: E402
 
 SMALL = T.DEFAULTS._replace(synthesis="paper", batch=2, horizon_s=0.6, steps=3, heldout_chunks=1, lr=0.2,
                             validate_horizon_s=1.0)
@@ -181,7 +181,7 @@ def test_empty_scenario_set():
 
 def test_gains_json_round_trip_validated_and_follow(setup_small, tmp_path):
     from helixjax.control.follow import run_follow
-    from helixjax.control.gains_io import read_gains
+    from helixjax.control.io import read_gains
 
     tuner, _, _ = setup_small
     out = tmp_path / "gains.json"

@@ -16,7 +16,7 @@ import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 
 from helixjax import wall, wall_plant  # noqa: E402
-from helixjax.control.sensing import SensorConfig  # noqa: E402
+from helixjax.control.actuation.sensing import SensorConfig  # noqa: E402
 from helixjax.experiments import wall_study as ws  # noqa: E402
 from helixjax.rotations import quat_from_angles, quat_to_matrix  # noqa: E402
 

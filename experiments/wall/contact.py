@@ -40,7 +40,7 @@ def calibrated_in_beaker(setup: Setup, model, path, along_m=10e-3, n_iter=4) -> 
     import jax.numpy as jnp
 
     from helixjax import presets, rotations, wall_plant
-    from helixjax.control.follow import default_follow_params
+    from helixjax.control.scenarios import default_follow_params
 
     p = jnp.asarray(path.params["start"]) + along_m * jnp.asarray(path.params["direction"])
     thi = setup.delta_theta_i_rad

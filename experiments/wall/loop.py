@@ -27,7 +27,7 @@ def make_loop(setup: Setup, path, synthesis="model"):
 
     fp, on = on_path_setup(path, setup.fp, "tracked", setup.info)
     cfg = FollowConfig(synthesis=synthesis) if setup.sensor is None else FollowConfig(synthesis=synthesis, sensor=setup.sensor)
-    from helixjax.control.coils import helmholtz_coils
+    from helixjax.control.actuation.coils import helmholtz_coils
 
     controller, field_fn = make_follow_controller(on.steering.path, cfg, 1.0 / FRAME_RATE_HZ, helmholtz_coils(**COIL_LIMITS))
     return controller, field_fn, cfg, fp, on.steering.path

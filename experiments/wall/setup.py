@@ -79,7 +79,7 @@ def make_setup(table=None, table_file=None, B0=B0_T, freq_Hz=FREQ_HZ, substeps=S
 
     jax.config.update("jax_enable_x64", True)
     from helixjax import presets, wall, wall_plant
-    from helixjax.control.follow import default_follow_params
+    from helixjax.control.scenarios import default_follow_params
 
     table = _table(table_file, progress) if table is None else table
     params0, info = presets.preset("shm", B0_T=B0)

@@ -1,86 +1,56 @@
-"""Field synthesis: from commanded steering rates (Ω_y, Ω_z) to the coil field of a frame.
+"""Model-based synthesis (:func:`model_field`, field_fn :func:`model_field_at`).  Uses the
+swimmer model of eq. (3), Ω_B = C T_B + Dᵀ F_B (C, D at the actual viscosity, F the net
+weight plus the constant disturbance force, T the magnetic plus the constant disturbance
+torque), to produce, averaged over one field turn, the world angular velocity
 
-Two syntheses, both returning a *command* held for one camera frame and evaluated by a
-``field_fn(command, t_s) -> B_world (T)`` inside :func:`helixjax.rollout.rollout`.
+    ω_des = (2πf + Ω_z tan θi) x_B + Ω_y y_H + Ω_z z_H
 
-Heading basis.  The roll of the body about its axis x_B is not observed (the cameras give
-θd, θi only, eq. 32), so the plane ⊥ x_B is spanned by the heading basis
-``y_H = normalize(ẑ × x_B)``, ``z_H = x_B × y_H`` — exactly the basis (e1, e2) that
-:func:`helixjax.fields.field_at` uses for a rotating field about ``axis = x_B``.  The
-*field phase* φ is the angle of the rotating part in that basis; it advances by 2πf per
-second and is kept continuous across frames in the controller memory
-(:class:`SynthesisState`, :func:`advance_phase`).
+(the Ω_z tan θi roll is the heading frame's own roll, heading.py, so that the magnet keeps
+the angle φ − α in the rolling heading basis).
 
-1. Paper synthesis (:func:`paper_field`), eqs. (30)–(31), implemented as written:
+*Roll estimate.*  In steady synchronous rotation the magnet lags the field by α,
+sin α = 2πf / (C∥ m B0), C∥ = 1/‖C_xz⁻¹ e_x‖ the effective axial mobility of the torque
+plane for a spin exactly about x_B (which this synthesis enforces; C∥ ≤ λ_max(C_xz),
+the mobility of ``presets.f_step_out_Hz``, whose spin axis is tilted by the wobble).  The magnet direction is estimated
+as angle ψ = φ − α in the heading basis; with the roll of the moment in the body
+(m ⊥ x_B at angle β from y_B) the whole body frame follows.  The field below is built
+relative to this estimated magnet frame M = (x_B, m̂, x_B × m̂); an actual roll error e
+decays as ė ≈ −C∥ m B_m e (B_m the field along m), so the swimmer locks onto the
+estimate even if α is not exact.
 
-       B⊥ = B0 (cos φ y_H + sin φ z_H)                                        (30)
-       B∥ = −sign(((B⊥ × Ω) · x_B)) λ ‖(I − x_B x_Bᵀ) Ω‖ x_B                  (31)
+*Torque.*  Only torques ⊥ m can be made (m × B), i.e. T = T_x x_B + T_z z_M.  With the
+drift rate d = C Rᵀ T_dist + Dᵀ Rᵀ F of the disturbances and the weight (magnet
+coordinates, R = R_M), the rate is Ω = C T + d, and two of its three components are
+set exactly at every instant by the 2 × 2 solve C_xz (T_x, T_z) = (r_x, r_z):
+  - axial: Ω_x = ω_des · x_B (r_x = ω_des·x_B − d_x): synchronous spin, no coning from
+    the c13 coupling;
+  - along z_M: Ω_z = 2 g · z_M (r_z = 2 g·z_M − d_z) with a constant world vector
+    g ⊥ x_B.  The transverse rate can only be steered along the rotating z_M (the
+    y_M component is C_yx T_x + C_yz T_z + d_y, not controllable); 2 (g·z_M) z_M
+    averages to g over a turn and is the least-energy modulation doing so — the
+    sinusoidal counterpart of the paper's sign switching.
+g solves the 2 × 2 linear system ⟨P⊥ ω(ψ; g)⟩_ψ = Ω_y y_H + Ω_z z_H, the turn average
+that includes the uncontrolled y_M part (half of the weight-induced pitch Dᵀ F comes
+through it).  In closed form: a world vector w has magnet coordinates Rᵀw = (x·w,
+cψ w1 + sψ w2, cψ w2 − sψ w1) (w_j = e_j·w), so the magnet-frame rate is
+m(ψ) = a_c + cψ (a_c1 + 2 g2 k) + sψ (a_s1 − 2 g1 k) (k = ∂m/∂r_z, g = g1 y_H + g2 z_H),
+its world transverse part m_y y_M + m_z z_M has harmonics 0–2 only, the turn average is
+(½(m1_y − m2_z), ½(m2_y + m1_z)) and the system is [[k_z, k_y], [−k_y, k_z]] g = Ω − b,
+solved in closed form; the wobble below takes the first and second harmonics from the
+same coefficients (docs/derivations.md, "Model synthesis: closed-form turn averages").
+*Field.*  m × B = m (B_z, 0, −B_x) in M coordinates, so B_z = T_x/m, B_x = −T_z/m; the
+component along m is B_m = √(max_s(B0² − B_x² − B_z², (κ B0)²)) (smooth max; κ = 0.2 keeps
+a restoring stiffness), so |B| ≈ B0 whenever the torque is feasible.
+*Within the frame* the field is re-evaluated at every t: it rotates with the estimated
+roll and B∥ oscillates at f.  The axis is predicted (``predict_axis=True``): its mean
+moves along the commanded steering, x̄(t) = exp((t − t_k) [ω_s]×) x̄_k,
+ω_s = Ω_y y_H + Ω_z z_H, and on top of it the planned wobble δ(ψ) — the integral of
+the oscillating part of ω(ψ), harmonics 1–2 (the only ones), stored in the command — so that the
+field is built around the body's actual predicted axis x = x̄ + δ × x̄; the measured
+axis at t_k is taken to lie on the wobble (x̄_k = x_k − δ(ψ_k) × x_k).  Without the
+prediction the field pulls the axis back towards the stale x_k and the steering
+rate comes out ~5 % off; with it, the rate matches the model to < 1 % (tests).
 
-   with B⊥ and the sign evaluated at the frame time and B∥ held for the frame (Algorithm 1
-   computes both once per camera frame).  λ in T·s/rad.  ``smooth_width`` replaces sign by
-   tanh(sin γ / width), sin γ = (B⊥ × Ω)·x_B / (B0 ‖(I − x xᵀ)Ω‖), for gradients.  The
-   command is a :class:`~helixjax.fields.RotatingField` (axis x_B, parallel_T = B∥,
-   phase0 = φ_k − 2πf t_k), evaluated with ``field_at``.
-
-   Physics of (31): the torque m × B∥ x_B is ⊥ m and rotates with the magnet, and the
-   sign picks the half-turn in which it points along Ω.  Averaged over a turn (sign
-   evaluated continuously, magnet at the field phase) the steering torque is (2/π) λ m ‖Ω⊥‖
-   along Ω⊥, so the rate is Ω⊥ only for λ* = π / (2 m c⊥) (c⊥ the transverse rotational
-   mobility) — the paper's C = I assumption leaves this gain to tuning and ignores the
-   weight–rotation coupling Dᵀ F of eq. (3).
-
-2. Model-based synthesis (:func:`model_field`, field_fn :func:`model_field_at`).  Uses the
-   swimmer model of eq. (3), Ω_B = C T_B + Dᵀ F_B (C, D at the actual viscosity, F the net
-   weight plus the constant disturbance force, T the magnetic plus the constant disturbance
-   torque), to produce, averaged over one field turn, the world angular velocity
-
-       ω_des = (2πf + Ω_z tan θi) x_B + Ω_y y_H + Ω_z z_H
-
-   (the Ω_z tan θi roll is the heading frame's own roll, heading.py, so that the magnet keeps
-   the angle φ − α in the rolling heading basis).
-
-   *Roll estimate.*  In steady synchronous rotation the magnet lags the field by α,
-   sin α = 2πf / (C∥ m B0), C∥ = 1/‖C_xz⁻¹ e_x‖ the effective axial mobility of the torque
-   plane for a spin exactly about x_B (which this synthesis enforces; C∥ ≤ λ_max(C_xz),
-   the mobility of ``presets.f_step_out_Hz``, whose spin axis is tilted by the wobble).  The magnet direction is estimated
-   as angle ψ = φ − α in the heading basis; with the roll of the moment in the body
-   (m ⊥ x_B at angle β from y_B) the whole body frame follows.  The field below is built
-   relative to this estimated magnet frame M = (x_B, m̂, x_B × m̂); an actual roll error e
-   decays as ė ≈ −C∥ m B_m e (B_m the field along m), so the swimmer locks onto the
-   estimate even if α is not exact.
-
-   *Torque.*  Only torques ⊥ m can be made (m × B), i.e. T = T_x x_B + T_z z_M.  With the
-   drift rate d = C Rᵀ T_dist + Dᵀ Rᵀ F of the disturbances and the weight (magnet
-   coordinates, R = R_M), the rate is Ω = C T + d, and two of its three components are
-   set exactly at every instant by the 2 × 2 solve C_xz (T_x, T_z) = (r_x, r_z):
-     - axial: Ω_x = ω_des · x_B (r_x = ω_des·x_B − d_x): synchronous spin, no coning from
-       the c13 coupling;
-     - along z_M: Ω_z = 2 g · z_M (r_z = 2 g·z_M − d_z) with a constant world vector
-       g ⊥ x_B.  The transverse rate can only be steered along the rotating z_M (the
-       y_M component is C_yx T_x + C_yz T_z + d_y, not controllable); 2 (g·z_M) z_M
-       averages to g over a turn and is the least-energy modulation doing so — the
-       sinusoidal counterpart of the paper's sign switching.
-   g solves the 2 × 2 linear system ⟨P⊥ ω(ψ; g)⟩_ψ = Ω_y y_H + Ω_z z_H, the turn average
-   that includes the uncontrolled y_M part (half of the weight-induced pitch Dᵀ F comes
-   through it).  In closed form: a world vector w has magnet coordinates Rᵀw = (x·w,
-   cψ w1 + sψ w2, cψ w2 − sψ w1) (w_j = e_j·w), so the magnet-frame rate is
-   m(ψ) = a_c + cψ (a_c1 + 2 g2 k) + sψ (a_s1 − 2 g1 k) (k = ∂m/∂r_z, g = g1 y_H + g2 z_H),
-   its world transverse part m_y y_M + m_z z_M has harmonics 0–2 only, the turn average is
-   (½(m1_y − m2_z), ½(m2_y + m1_z)) and the system is [[k_z, k_y], [−k_y, k_z]] g = Ω − b,
-   solved in closed form; the wobble below takes the first and second harmonics from the
-   same coefficients (docs/derivations.md, "Model synthesis: closed-form turn averages").
-   *Field.*  m × B = m (B_z, 0, −B_x) in M coordinates, so B_z = T_x/m, B_x = −T_z/m; the
-   component along m is B_m = √(max_s(B0² − B_x² − B_z², (κ B0)²)) (smooth max; κ = 0.2 keeps
-   a restoring stiffness), so |B| ≈ B0 whenever the torque is feasible.
-   *Within the frame* the field is re-evaluated at every t: it rotates with the estimated
-   roll and B∥ oscillates at f.  The axis is predicted (``predict_axis=True``): its mean
-   moves along the commanded steering, x̄(t) = exp((t − t_k) [ω_s]×) x̄_k,
-   ω_s = Ω_y y_H + Ω_z z_H, and on top of it the planned wobble δ(ψ) — the integral of
-   the oscillating part of ω(ψ), harmonics 1–2 (the only ones), stored in the command — so that the
-   field is built around the body's actual predicted axis x = x̄ + δ × x̄; the measured
-   axis at t_k is taken to lie on the wobble (x̄_k = x_k − δ(ψ_k) × x_k).  Without the
-   prediction the field pulls the axis back towards the stale x_k and the steering
-   rate comes out ~5 % off; with it, the rate matches the model to < 1 % (tests).
 
 Units: T, s, rad, rad/s, N, N·m, A·m².  Per-swimmer functions (one point; vmapped by the
 rollout); :func:`model_field_at` also accepts commands with one trailing batch axis.
@@ -88,132 +58,22 @@ rollout); :func:`model_field_at` also accepts commands with one trailing batch a
 
 from __future__ import annotations
 
-from typing import Callable, NamedTuple
+from typing import NamedTuple
 
 import numpy as np
 import jax
 import jax.numpy as jnp
 
 from helixjax import kernels as kc
-from helixjax.fields import RotatingField, field_at, rotation_basis
-from helixjax.plant import PlantState
-from helixjax.rotations import cross, dot, matrix_to_quat, rotate
-from helixjax.swimmer import SwimmerParams, mobility_at
+from helixjax.fields import rotation_basis
+from helixjax.rotations import cross, dot, matrix_to_quat
+from helixjax.swimmer import SwimmerParams
 
-__all__ = [
-    "SynthesisState",
-    "ModelFieldCommand",
-    "init_synthesis",
-    "model_field_and_rate",
-    "advance_phase",
-    "smooth_sign",
-    "paper_parallel_field",
-    "paper_field",
-    "paper_gain_T_s_per_rad",
-    "axial_mobility",
-    "lag_angle_rad",
-    "model_field",
-    "model_field_at",
-    "model_field_components",
-    "model_field_components_and_rate",
-    "model_field_table",
-    "synchronous_quat",
-    "rate_controller",
-    "synthesis_field_fn",
-]
+from .common import COS_MIN, TWO_PI, mobility_blocks, normalize
 
-TWO_PI = 2.0 * jnp.pi
-_COS_MIN = 0.1  # clamp of cos θi in the heading-roll term tan θi (|θi| ≤ 84°)
-
-
-class SynthesisState(NamedTuple):
-    """Controller memory of the synthesis: the field phase φ at the next frame start (rad)."""
-
-    phase_rad: jnp.ndarray
-
-
-def init_synthesis(phase_rad=0.0) -> SynthesisState:
-    return SynthesisState(jnp.asarray(phase_rad, dtype=jnp.result_type(float)))
-
-
-def advance_phase(phase_rad, freq_Hz, dt_s):
-    """φ + 2π f dt, wrapped to [0, 2π) (continuous field across frames)."""
-    ph = phase_rad + TWO_PI * freq_Hz * dt_s
-    return ph - TWO_PI * jnp.floor(ph / TWO_PI)
-
-
-def smooth_sign(x, width):
-    """tanh(x / width): a differentiable sign (width > 0, same units as x)."""
-    return jnp.tanh(x / width)
-
-
-def _normalize(v):
-    return v / jnp.sqrt(dot(v, v))
-
-
-def _safe_norm(v):
-    n2 = dot(v, v)
-    ok = n2 > 1e-200
-    return jnp.where(ok, jnp.sqrt(jnp.where(ok, n2, 1.0)), 0.0)
-
-
-# --------------------------------------------------------------------------------------
-# Paper synthesis, eqs. (30)-(31)
-# --------------------------------------------------------------------------------------
-
-
-def paper_parallel_field(x_B, B_perp_T, Omega_world_rad_s, lam_T_s_per_rad, smooth_width=None):
-    """Scalar B∥ (T) of eq. (31): −sign((B⊥ × Ω)·x_B) λ ‖(I − x_B x_Bᵀ) Ω‖ (along x_B).
-
-    ``smooth_width`` (dimensionless, e.g. 0.1): sign → tanh(sin γ / width), with
-    sin γ = (B⊥ × Ω)·x_B / (|B⊥| ‖(I − x xᵀ)Ω‖).  NaN-free at Ω = 0 (B∥ = 0).
-    """
-    x = _normalize(jnp.asarray(x_B))
-    Om = jnp.asarray(Omega_world_rad_s)
-    P = Om - dot(x, Om) * x
-    mag = _safe_norm(P)
-    s = dot(cross(B_perp_T, Om), x)
-    if smooth_width is None:
-        sg = jnp.sign(s)
-    else:
-        scale = smooth_width * _safe_norm(B_perp_T) * mag
-        sg = jnp.tanh(s / jnp.where(scale > 0, scale, 1.0))
-    return -sg * lam_T_s_per_rad * mag
-
-
-def paper_field(x_B, freq_Hz, B0_T, Omega_world_rad_s, lam_T_s_per_rad, phase_rad, t_s=0.0, *,
-                smooth_width=None) -> RotatingField:
-    """Field program of eqs. (30)–(31) for the frame starting at ``t_s`` with phase ``phase_rad``.
-
-    B⊥ (30) = B0 (cos φ y_H + sin φ z_H) with φ = ``phase_rad`` + 2πf (t − t_s); B∥ (31)
-    evaluated at t = t_s (sign from B⊥(t_s)) and held.  Returns
-    ``RotatingField(freq_Hz, B0_T, x_B, B∥, phase_rad − 2πf t_s)`` for ``field_at``.
-    """
-    x = _normalize(jnp.asarray(x_B))
-    e1, e2 = rotation_basis(x)
-    B_perp = B0_T * (jnp.cos(phase_rad) * e1 + jnp.sin(phase_rad) * e2)
-    Bpar = paper_parallel_field(x, B_perp, Omega_world_rad_s, lam_T_s_per_rad, smooth_width)
-    f = jnp.asarray(freq_Hz, dtype=x.dtype)
-    return RotatingField(f, jnp.asarray(B0_T, dtype=x.dtype) + 0.0 * f, x, Bpar,
-                         phase_rad - TWO_PI * f * t_s)
-
-
-def _blocks(params: SwimmerParams):
-    M = mobility_at(params)
-    return M[:3, :3], M[:3, 3:], M[3:, 3:]
-
-
-def paper_gain_T_s_per_rad(params: SwimmerParams):
-    """λ* = π / (2 |m| c⊥), c⊥ = (C_yy + C_zz)/2: the gain of (31) that turns, on a
-    turn average with continuous sign, into the commanded rate (weightless model)."""
-    _, _, C = _blocks(params)
-    m = jnp.sqrt(dot(params.moment_body_A_m2, params.moment_body_A_m2))
-    return jnp.pi / (2.0 * m * 0.5 * (C[1, 1] + C[2, 2]))
-
-
-# --------------------------------------------------------------------------------------
-# Model-based synthesis
-# --------------------------------------------------------------------------------------
+__all__ = ["ModelFieldCommand", "axial_mobility", "lag_angle_rad", "model_field", "model_field_at",
+           "model_field_and_rate", "model_field_components", "model_field_components_and_rate",
+           "model_field_table", "synchronous_quat"]
 
 
 class ModelFieldCommand(NamedTuple):
@@ -268,7 +128,7 @@ def axial_mobility(C_magnet):
 def lag_angle_rad(params: SwimmerParams, freq_Hz, B0_T):
     """Steady lag α of the magnet behind the field: sin α = 2πf / (C∥ |m| B0) (clipped < 1)."""
     Q, mabs = _magnet_rotation(params)
-    _, _, C = _blocks(params)
+    _, _, C = mobility_blocks(params)
     r = TWO_PI * freq_Hz / (axial_mobility(Q.T @ C @ Q) * mabs * B0_T)
     return jnp.arcsin(jnp.clip(r, -0.999, 0.999))
 
@@ -310,7 +170,7 @@ def model_field_components_and_rate(cmd: ModelFieldCommand, t_s):
     Component (kernel) form (helixjax.kernels): pure elementwise arithmetic, so the command's
     leaves may carry any trailing batch axes and ``t_s`` any shape broadcasting against them
     (e.g. ``(nodes, 1)`` against a batch ``(N,)``: a whole frame's table in one fused loop).
-    The algebra of the module docstring, part 2: the mean axis predicted along ω_s, the planned
+    The algebra of the module docstring: the mean axis predicted along ω_s, the planned
     wobble δ(ψ), the magnet frame R_M = (x, y_M, z_M) at ψ = φ_k + 2πf (t − t_k) − α, the 2 × 2
     torque solve and the field B = R_M (−T_z/m, B_m, T_x/m).  dB/dt is carried along by hand
     (forward mode written out: d/dt (R(t) v) = ω × R v for the steering rotation, ψ̇ = 2πf, the
@@ -448,7 +308,7 @@ model_field_at.table = _model_field_frame_table  # used by helixjax.rollout (wit
 
 def model_field(params: SwimmerParams, x_B, freq_Hz, B0_T, Omega_y_rad_s, Omega_z_rad_s, phase_rad, t_s=0.0, *,
                 include_force=True, predict_axis=True) -> ModelFieldCommand:
-    """Model-based field command for the frame starting at ``t_s`` (module docstring, part 2).
+    """Model-based field command for the frame starting at ``t_s`` (module docstring).
 
     ``params``: the swimmer model (single swimmer; C, D at its viscosity, |m| and the moment's
     roll in the body, net weight and constant disturbances).  ``x_B``: measured axis (3,).
@@ -457,12 +317,12 @@ def model_field(params: SwimmerParams, x_B, freq_Hz, B0_T, Omega_y_rad_s, Omega_
     of the weight/disturbance force and the disturbance torque (else a pure C-model).
     Evaluate with :func:`model_field_at`.
     """
-    x = _normalize(jnp.asarray(x_B))
+    x = normalize(jnp.asarray(x_B))
     dtype = x.dtype
     f = jnp.asarray(freq_Hz, dtype=dtype)
     B0 = jnp.asarray(B0_T, dtype=dtype) + 0.0 * f
     Q, mabs = _magnet_rotation(params)
-    _, D, C = _blocks(params)
+    _, D, C = mobility_blocks(params)
     Cm = _mm(_mm(Q.T, C), Q)
     DTm = _mm(_mm(Q.T, D.T), Q)
     if include_force:
@@ -474,7 +334,7 @@ def model_field(params: SwimmerParams, x_B, freq_Hz, B0_T, Omega_y_rad_s, Omega_
     F_w, Td_w = F_w.astype(dtype), Td_w.astype(dtype)
     e1, e2 = rotation_basis(x)
     omega_s = Omega_y_rad_s * e1 + Omega_z_rad_s * e2
-    cos_i = jnp.sqrt(jnp.maximum(x[0] ** 2 + x[1] ** 2, _COS_MIN**2))
+    cos_i = jnp.sqrt(jnp.maximum(x[0] ** 2 + x[1] ** 2, COS_MIN**2))
     spin = TWO_PI * f + Omega_z_rad_s * x[2] / cos_i
     alpha = TWO_PI * f / (axial_mobility(Cm) * mabs * B0)
     alpha = jnp.arcsin(jnp.clip(alpha, -0.999, 0.999))
@@ -519,7 +379,7 @@ def model_field(params: SwimmerParams, x_B, freq_Hz, B0_T, Omega_y_rad_s, Omega_
         wob_cos, wob_sin = 0.0 * wob_cos, 0.0 * wob_sin
     # the measured axis sits on the wobble: start the mean axis at x_k − δ(ψ_k) × x_k
     delta_k = _wobble(wob_cos, wob_sin, jnp.asarray(phase_rad, dtype=dtype) - alpha)
-    x_mean = _normalize(x - cross(delta_k, x))
+    x_mean = normalize(x - cross(delta_k, x))
     return ModelFieldCommand(
         t0_s=jnp.asarray(t_s, dtype=dtype), phase0_rad=jnp.asarray(phase_rad, dtype=dtype), freq_Hz=f,
         amplitude_T=B0, axis=x_mean, omega_steer_rad_s=omega_s, spin_rad_s=spin, lag_rad=alpha,
@@ -532,55 +392,9 @@ def model_field(params: SwimmerParams, x_B, freq_Hz, B0_T, Omega_y_rad_s, Omega_
 def synchronous_quat(params: SwimmerParams, x_B, phase_rad, freq_Hz, B0_T):
     """Body quaternion with axis ``x_B`` and the magnet at its steady lag behind a field of
     phase ``phase_rad`` (magnet angle φ − α in the heading basis): a steady-synchronous start."""
-    x = _normalize(jnp.asarray(x_B, dtype=jnp.result_type(float)))
+    x = normalize(jnp.asarray(x_B, dtype=jnp.result_type(float)))
     alpha = lag_angle_rad(params, freq_Hz, B0_T)
     RM, _, _ = _magnet_frame(x, phase_rad - alpha)
     Q, _ = _magnet_rotation(params)
     return matrix_to_quat(RM @ Q.T)  # body axes in world = R_M Qᵀ
 
-
-# --------------------------------------------------------------------------------------
-# A rate-commanding controller (for the synthesis on its own; the path-following law
-# composes the same pieces)
-# --------------------------------------------------------------------------------------
-
-
-def synthesis_field_fn(method: str) -> Callable:
-    """The field_fn matching :func:`rate_controller`'s commands: ``field_at`` or ``model_field_at``."""
-    if method == "paper":
-        return field_at
-    if method == "model":
-        return model_field_at
-    raise ValueError(f"method must be 'paper' or 'model'; got {method!r}")
-
-
-def rate_controller(rates_fn: Callable, *, freq_Hz, B0_T, frame_period_s, method="model", params=None,
-                    lam_T_s_per_rad=None, smooth_width=None, include_force=True, predict_axis=True):
-    """Controller for :func:`helixjax.rollout.rollout` that commands steering rates.
-
-    ``rates_fn(state, t_s) -> (Ω_y, Ω_z)`` (rad/s) from the true single-swimmer state.
-    ctrl_state is :class:`SynthesisState` (phase at the frame start).  ``method``:
-    "paper" (eqs. 30–31, gain ``lam_T_s_per_rad``, default :func:`paper_gain_T_s_per_rad`) or
-    "model" (:func:`model_field`, needs ``params``).  Use with ``field_fn =
-    synthesis_field_fn(method)``.  Log: dict(Omega_y_cmd, Omega_z_cmd, phase_rad).
-    """
-    if method not in ("paper", "model"):
-        raise ValueError(f"method must be 'paper' or 'model'; got {method!r}")
-    if params is None and (method == "model" or lam_T_s_per_rad is None):
-        raise ValueError("rate_controller: params is required for method='model' or a default λ")
-    lam = paper_gain_T_s_per_rad(params) if (method == "paper" and lam_T_s_per_rad is None) else lam_T_s_per_rad
-    Tf = float(frame_period_s)
-
-    def controller(c: SynthesisState, state: PlantState, t_s, key):
-        x = rotate(state.quat, jnp.array([1.0, 0.0, 0.0], dtype=state.quat.dtype))
-        Oy, Oz = rates_fn(state, t_s)
-        if method == "paper":
-            e1, e2 = rotation_basis(x)
-            cmd = paper_field(x, freq_Hz, B0_T, Oy * e1 + Oz * e2, lam, c.phase_rad, t_s, smooth_width=smooth_width)
-        else:
-            cmd = model_field(params, x, freq_Hz, B0_T, Oy, Oz, c.phase_rad, t_s,
-                              include_force=include_force, predict_axis=predict_axis)
-        new = SynthesisState(advance_phase(c.phase_rad, freq_Hz, Tf))
-        return new, cmd, dict(Omega_y_cmd=jnp.asarray(Oy), Omega_z_cmd=jnp.asarray(Oz), phase_rad=c.phase_rad)
-
-    return controller

@@ -1,6 +1,6 @@
 """Path-following control law: Proposition 4.1, eqs. (25)–(27), inversion (29), saturated.
 
-Inside the chained form's domain (:mod:`helixjax.control.chained_form`)::
+Inside the chained form's domain (:mod:`helixjax.control.law.chained_form`)::
 
     u12 = −kd1 z2 − sgn(u1) kt1 z3,     u13 = −kd2 z4 − sgn(u1) kt2 z5        (25)
     u2 = u12 u1,                         u3 = u13 u1                           (26)–(27)

@@ -29,7 +29,8 @@ import jax
 import jax.numpy as jnp
 
 from helixjax.plant import PlantState
-from helixjax.rotations import angles_from_axis, rotate
+from helixjax.rotations import angles_from_axis, axis_from_angles, rotate
+from helixjax.vision.camera_model import observe
 
 __all__ = ["SensorConfig", "SensorState", "Measurement", "true_measurement", "init_sensor", "measure",
            "check_sensor_config", "draw_noise", "NOISE_SIZE"]
@@ -48,7 +49,6 @@ def draw_noise(key, batch_shape=(), dtype=None):
 
 class SensorConfig(NamedTuple):
     """Static camera-model settings (hashable; never traced)."""
-
     camera_rate_Hz: float = 25.0  # one measurement (and one controller call) per frame
     latency_frames: int = 1  # ℓ: measurement at frame k is the pose of frame k − ℓ
     position_noise_m: float = 50e-6  # σ_p per coordinate
@@ -67,7 +67,6 @@ class SensorConfig(NamedTuple):
 
 class Measurement(NamedTuple):
     """One camera measurement (what a log v1 row holds)."""
-
     p_m: jnp.ndarray  # (3,) position of O_G (m)
     theta_d_rad: jnp.ndarray  # yaw θd ∈ (−π, π]
     theta_i_rad: jnp.ndarray  # inclination θi ∈ [−π/2, π/2]
@@ -76,7 +75,6 @@ class Measurement(NamedTuple):
 
 class SensorState(NamedTuple):
     """Sensor memory: the last ℓ true poses (oldest first) and the last delivered measurement."""
-
     buffer: Measurement  # leaves with a leading axis of size max(ℓ, 1)
     last: Measurement  # last delivered (noisy) measurement, held on a dropped frame
 
@@ -166,9 +164,6 @@ def measure(sensor_state: SensorState, true_state: PlantState, key, config: Sens
 
 
 def _measure_camera(sensor_state, buf, delayed, k_obs, k_drop, config, camera):
-    from helixjax.rotations import axis_from_angles
-    from helixjax.vision.camera_model import observe
-
     if camera is None:
         raise ValueError("camera sensing needs the cameras (--cameras cameras.json)")
     x_B = axis_from_angles(delayed.theta_d_rad, delayed.theta_i_rad)

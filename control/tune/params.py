@@ -6,7 +6,7 @@
 keeps the vertical law from tilting the heavy swimmer's axis past the vertical: the peak
 slope of the error from a start z0 is z0 ωn g(ζ), g(ζ) = exp(−ζ acos ζ/√(1 − ζ²)).  The
 equations and their derivation are in :mod:`helixjax.control.tune`'s docstring and
-docs/tuning.md.  ``s`` is a :class:`helixjax.control.tune.TuneSettings`.
+docs/tuning.md.  ``s`` is a :class:`helixjax.control.tune.settings.TuneSettings`.
 """
 
 from __future__ import annotations
@@ -14,10 +14,14 @@ from __future__ import annotations
 import math
 from typing import TYPE_CHECKING, NamedTuple
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 
-if TYPE_CHECKING:  # annotations only (tune imports this module)
-    from .tune import TuneSettings
+from helixjax import paths
+
+if TYPE_CHECKING:  # annotations only (settings imports this module)
+    from .settings import TuneSettings
 
 __all__ = ["theta_names", "theta_from_params", "apply_theta", "log_gain_names", "log_gains_from_params",
            "log_gains_from_theta", "theta_from_log_gains", "apply_log_gains", "peak_slope_factor",
@@ -66,10 +70,7 @@ def zeta_logit(z, box):
 
 def log_gains_from_theta(theta, s: TuneSettings):
     """φ = (log kd1, log kt1, log kd2, log kt2, …) of θ by (T1); numpy or jax arrays, θ (P[, N])."""
-    if isinstance(theta, np.ndarray):
-        xp = np
-    else:
-        import jax.numpy as xp
+    xp = np if isinstance(theta, np.ndarray) else jnp
     lw1, u1, lw2, u2 = theta[0], theta[1], theta[2], theta[3]
     z1, z2 = _zeta(u1, s.zeta_box, xp), _zeta(u2, s.zeta_box, xp)
     head = [2.0 * lw1, xp.log(2.0 * z1) + lw1, 2.0 * lw2, xp.log(2.0 * z2) + lw2]
@@ -115,8 +116,6 @@ def theta_from_params(fp, s: TuneSettings):
 
 def apply_log_gains(fp, phi, s: TuneSettings):
     """FollowParams with the log-gain vector φ substituted (φ may carry a trailing batch axis)."""
-    import jax.numpy as jnp
-
     ex = {n: phi[i] for i, n in enumerate(log_gain_names(s))}
     law = fp.law._replace(kd1_per_m2=jnp.exp(ex["log_kd1"]), kt1_per_m=jnp.exp(ex["log_kt1"]),
                           kd2_per_m2=jnp.exp(ex["log_kd2"]), kt2_per_m=jnp.exp(ex["log_kt2"]))
@@ -130,8 +129,6 @@ def apply_log_gains(fp, phi, s: TuneSettings):
 
 def apply_theta(fp, theta, s: TuneSettings):
     """FollowParams with θ substituted through (T1) (θ may carry a trailing batch axis, θ (P[, N]))."""
-    import jax.numpy as jnp
-
     return apply_log_gains(fp, log_gains_from_theta(jnp.asarray(theta), s), s)
 
 
@@ -166,7 +163,6 @@ def peak_slope_factor(zeta):
 class ClimbBound(NamedTuple):
     """Data of (T3): the available climb angle, the worst start offset, the resulting bound on
     the peak slope z_max ωn2 g(ζ2), and what they came from."""
-
     margin_rad: float  # π/2 − δθi − path inclination − climb_margin_rad
     z_max_m: float
     hold_inclination_rad: float  # δθi of the controller's model at the run's frequency
@@ -182,10 +178,6 @@ def climb_bound(path, fp, s: TuneSettings):
     the tuning never makes the climb more aggressive than its start."""
     if not s.climb_bound:
         return None
-    import jax
-    import jax.numpy as jnp
-
-    from helixjax import paths
 
     L = float(paths.length_m(path))
     xs = jax.vmap(lambda q: paths.frame_at(path, q).x_F)(jnp.linspace(0.0, L, 257))

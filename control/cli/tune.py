@@ -29,8 +29,8 @@ the convergence and the start of the steady phase.  See docs/tuning.md.
 
 
 def register(sub) -> None:
-    from .follow import PAPER_PATHS
-    from .tune import DEFAULTS as D
+    from ..scenarios import PAPER_PATHS
+    from ..tune import DEFAULTS as D
 
     p = sub.add_parser("tune", help="tune the control gains by differentiating the closed loop (paper §5.7)",
                        description=DESCRIPTION, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -68,9 +68,13 @@ def register(sub) -> None:
 
 
 def _main(args) -> int:
+    import jax
+
     from helixjax.checks import output_path
 
-    from .tune import DEFAULTS, run_tune
+    jax.config.update("jax_enable_x64", True)  # the loop and the tuner are float64 programs
+
+    from ..tune import DEFAULTS, run_tune
 
     output_path(args.out, "-o/--out", default_name="gains.json")
 

@@ -6,7 +6,8 @@ import argparse
 import json
 import sys
 
-from .follow import PAPER_PATHS, __doc__ as FOLLOW_DOC
+from ..follow import __doc__ as FOLLOW_DOC
+from ..scenarios import PAPER_PATHS
 
 __all__ = ["register"]
 
@@ -54,9 +55,13 @@ def register(sub) -> None:
 
 
 def _main(args) -> int:
+    import jax
+
     from helixjax.checks import output_path
 
-    from .follow import run_follow
+    jax.config.update("jax_enable_x64", True)  # the loop and the tuner are float64 programs
+
+    from ..follow import run_follow
 
     output_path(args.out, "--out", folder=True)
 

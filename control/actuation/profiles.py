@@ -26,6 +26,8 @@ from typing import NamedTuple
 import numpy as np
 import jax.numpy as jnp
 
+from helixjax.presets import f_step_out_Hz, min_hold_frequency_Hz
+
 __all__ = [
     "FrequencyLimits",
     "ConstantProfile",
@@ -44,7 +46,6 @@ __all__ = [
 
 class FrequencyLimits(NamedTuple):
     """Admissible band of field frequencies (Hz)."""
-
     f_min_Hz: float  # altitude-holding minimum (or user value)
     f_max_Hz: float  # step_out_Hz − margin_Hz
     step_out_Hz: float
@@ -58,7 +59,6 @@ class ConstantProfile(NamedTuple):
 
 class RectangularProfile(NamedTuple):
     """``high_Hz`` for the first ``duty`` fraction of each period (from ``t0_s``), else ``low_Hz``."""
-
     low_Hz: jnp.ndarray
     high_Hz: jnp.ndarray
     period_s: jnp.ndarray
@@ -69,7 +69,6 @@ class RectangularProfile(NamedTuple):
 
 class SineSumProfile(NamedTuple):
     """f(t) = mean + Σ_k a_k sin(2π ν_k t + φ_k) (smooth, arbitrary)."""
-
     mean_Hz: jnp.ndarray
     amplitude_Hz: jnp.ndarray  # (K,)
     rate_Hz: jnp.ndarray  # (K,) ν_k, how fast the frequency varies
@@ -97,8 +96,6 @@ def frequency_limits(params=None, B0_T=None, *, f_min_Hz=None, step_out_Hz=None,
     ``margin_fraction · step_out_Hz`` (10 %: the model's step-out is uncertain by RFT's
     20–30 % and the field lag grows steeply near it).  Single swimmer (scalar limits).
     """
-    from helixjax.presets import f_step_out_Hz, min_hold_frequency_Hz
-
     if step_out_Hz is None:
         if params is None or B0_T is None:
             raise ValueError("frequency_limits: give step_out_Hz, or params and B0_T")
