@@ -41,8 +41,8 @@ import jax.numpy as jnp
 from helixjax.fields import FieldTable
 from helixjax.heading import axis_from_disturbance
 from helixjax.paths import frame_at, length_m
-from helixjax.presets import hold_inclination_rad
-from helixjax.swimmer import SwimmerParams, mobility_at
+from helixjax.presets import held_spin_terms, hold_inclination_rad
+from helixjax.swimmer import SwimmerParams
 
 from .actuation.profiles import ConstantProfile, FrequencyLimits, RectangularProfile, SineSumProfile, frequency_at
 
@@ -60,18 +60,10 @@ class OpenLoopPlan(NamedTuple):
     delta_theta_i_rad: jnp.ndarray  # (K,) tilt used
 
 
-def _held_terms(params: SwimmerParams):
-    M = mobility_at(params)
-    A, D, C = M[:3, :3], M[:3, 3:], M[3:, 3:]
-    DCi = jnp.linalg.solve(C, D.T).T  # D C⁻¹ (C symmetric)
-    Ap = A - DCi @ D.T
-    return DCi[0, 0], Ap[0, 0], 0.5 * (Ap[1, 1] + Ap[2, 2])
-
-
 def nominal_velocity(params: SwimmerParams, freq_Hz, axis):
     """Roll-averaged velocity (m/s, world (3,)) spinning synchronously about unit ``axis``
     at ``freq_Hz`` under the net weight and the constant disturbance force (module docstring)."""
-    k, apar, aper = _held_terms(params)
+    k, apar, aper = held_spin_terms(params)
     n = axis / jnp.sqrt(jnp.sum(axis * axis))
     F = jnp.asarray(params.disturbance_force_N) - jnp.asarray(params.net_weight_N) * jnp.array([0.0, 0.0, 1.0])
     Fn = jnp.dot(F, n)

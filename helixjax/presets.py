@@ -68,6 +68,7 @@ __all__ = [
     "f_step_out_Hz",
     "hold_inclination_rad",
     "propulsion_speed_per_Hz",
+    "held_spin_terms",
     "sedimentation_speeds_m_s",
     "min_hold_frequency_Hz",
     "MU0",
@@ -188,8 +189,10 @@ def _blocks(params: SwimmerParams):
     return M[..., :3, :3], M[..., :3, 3:], M[..., 3:, 3:]
 
 
-def _held_spin_terms(params: SwimmerParams):
-    """(D C⁻¹)_xx (m/rad), a′_∥, a′_⊥ (m/(N·s)) of the held-axis spin model."""
+def held_spin_terms(params: SwimmerParams):
+    """(D C⁻¹)_xx (m/rad), a′_∥, a′_⊥ (m/(N·s)) of the held-axis spin model (module docstring):
+    A′ = A − D C⁻¹ Dᵀ, a′_∥ = A′_xx, a′_⊥ = (A′_yy + A′_zz)/2, at the swimmer's viscosity; batch
+    axes of the parameters carried.  The one home of these terms (open loop, excitation, follow)."""
     A, D, C = _blocks(params)
     DCi = jnp.swapaxes(jnp.linalg.solve(C, jnp.swapaxes(D, -1, -2)), -1, -2)  # D C⁻¹ (C symmetric)
     Ap = A - DCi @ jnp.swapaxes(D, -1, -2)
@@ -202,7 +205,7 @@ def _is_concrete(x) -> bool:
 
 def propulsion_speed_per_Hz(params: SwimmerParams):
     """v_p / f = 2π (D C⁻¹)_xx in m per field turn (positive: forward along +x_B)."""
-    k, _, _ = _held_spin_terms(params)
+    k, _, _ = held_spin_terms(params)
     return 2.0 * jnp.pi * k
 
 
@@ -222,7 +225,7 @@ def hold_inclination_rad(params: SwimmerParams, freq_Hz):
     :func:`min_hold_frequency_Hz`) the result is NaN; an eager (non-traced) call raises
     ValueError instead.  jit/grad-safe; batch axes of ``params`` are kept.
     """
-    k, apar, aper = _held_spin_terms(params)
+    k, apar, aper = held_spin_terms(params)
     W = jnp.asarray(params.net_weight_N)
     vp = 2.0 * jnp.pi * jnp.asarray(freq_Hz) * k
     disc = vp * vp - 4.0 * (apar - aper) * aper * W * W
@@ -241,7 +244,7 @@ def hold_inclination_rad(params: SwimmerParams, freq_Hz):
 
 def min_hold_frequency_Hz(params: SwimmerParams):
     """f_min = |W| min_{u∈(0,1]} [(a′_∥ − a′_⊥) u + a′_⊥/u] / (2π (D C⁻¹)_xx) (Hz)."""
-    k, apar, aper = _held_spin_terms(params)
+    k, apar, aper = held_spin_terms(params)
     W = jnp.asarray(params.net_weight_N)
     d = apar - aper
     ustar = jnp.sqrt(jnp.where(d > 0, aper / jnp.where(d > 0, d, 1.0), 4.0))
@@ -373,7 +376,7 @@ def _derive(params, g, moment, W):
     fmin = float(min_hold_frequency_Hz(params))
     if f > fmin:
         theta = float(hold_inclination_rad(params, f))
-        _, apar, aper = (float(x) for x in _held_spin_terms(params))
+        _, apar, aper = (float(x) for x in held_spin_terms(params))
         vp = vpf * f
         hold_speed = (vp - apar * W * math.sin(theta)) * math.cos(theta) + aper * W * math.sin(theta) * math.cos(theta)
     else:

@@ -51,7 +51,7 @@ import jax.numpy as jnp
 from helixjax.fields import FieldTable, field_at, field_table
 from helixjax.logs import Log
 from helixjax.plant import PlantState
-from helixjax.presets import f_step_out_Hz, hold_inclination_rad, min_hold_frequency_Hz
+from helixjax.presets import f_step_out_Hz, hold_inclination_rad, min_hold_frequency_Hz, propulsion_speed_per_Hz
 from helixjax.rollout import RolloutConfig, rollout
 from helixjax.rotations import angles_from_axis, axis_from_angles, quat_from_angles, rotate
 from helixjax.swimmer import SwimmerParams, mobility_at
@@ -75,13 +75,13 @@ def excitation_defaults(params: SwimmerParams, B0_T, *, f_max_Hz=None) -> dict:
     if not B0_T > 0:
         raise ValueError(f"excitation_defaults: B0_T must be > 0; got {B0_T!r}")
     M = np.asarray(mobility_at(params), dtype=float)
-    C, D = M[3:, 3:], M[:3, 3:]
+    C = M[3:, 3:]
     m = float(np.linalg.norm(np.asarray(params.moment_body_A_m2)))
     fso = float(f_step_out_Hz(params, B0_T))
     fmax = float(f_max_Hz) if f_max_Hz is not None else 0.85 * fso
     field_rate = max(200.0, math.ceil(40.0 * fmax / 10.0) * 10.0)
     dt = min(2e-3, 0.1 / (m * B0_T * float(np.linalg.eigvalsh(0.5 * (C + C.T)).max())), 1.0 / (40.0 * max(fmax, 1e-12)))
-    pitch = abs(2.0 * math.pi * float(np.linalg.solve(C.T, D[0])[0]))  # 2π (D C⁻¹)_xx
+    pitch = abs(float(propulsion_speed_per_Hz(params)))  # 2π (D C⁻¹)_xx, m per turn
     noise = float(np.clip(0.04 * pitch, 0.5e-6, 50e-6))
     kappa = 0.5 * float(C[2, 2]) * m * B0_T
     return dict(field_rate_Hz=field_rate, dt_max_s=dt, noise_pos_m=noise, segment_s=SEGMENT_S, f_max_Hz=fmax,
