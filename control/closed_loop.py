@@ -27,7 +27,7 @@ from helixjax import paths
 from helixjax.error_kinematics import ErrorState, errors_from_pose
 from helixjax.heading import axis_from_disturbance, disturbance_direction, heading_angular_velocity
 from helixjax.plant import PlantState
-from helixjax.rollout import RolloutConfig, rollout
+from helixjax.rollout import RolloutConfig, rollout, zero_command
 from helixjax.rotations import axis_from_angles, body_axes
 from helixjax.swimmer import SwimmerParams, mobility_at
 
@@ -37,7 +37,7 @@ from .actuation.coils import HelmholtzCoils, apply_limits, default_coils, field_
 from .actuation.sensing import SensorConfig, SensorState, draw_noise, init_sensor, measure
 
 __all__ = ["FollowConfig", "FollowParams", "FollowState", "make_follow_controller", "init_follow_state",
-           "follow_rollout", "true_errors", "point_errors", "centre_of_mobility_offset_m", "chosen_point_offset_m"]
+           "follow_rollout", "follow_start", "follow_carry", "follow_piece", "true_errors", "point_errors", "centre_of_mobility_offset_m", "chosen_point_offset_m"]
 
 
 class FollowConfig(NamedTuple):
@@ -220,6 +220,22 @@ def make_follow_controller(path, config: FollowConfig, frame_period_s: float, co
     return controller, field_fn
 
 
+def follow_start(state0: PlantState, follow_params: FollowParams, path, config: FollowConfig = FollowConfig(), s0_m=None,
+                 per_swimmer_params=False):
+    """The controller state ``(FollowState, FollowParams)`` at the start of a closed-loop run (one
+    swimmer or a batch with a trailing axis N; see :func:`follow_rollout`)."""
+    batch = state0.position_m.shape[1:]
+    if s0_m is None:
+        s0_m = jax.vmap(lambda p: _initial_s(path, p), in_axes=-1)(state0.position_m) if batch else _initial_s(path, state0.position_m)
+    if not batch:
+        return init_follow_state(state0, s0_m, config), follow_params
+    fs0 = jax.vmap(lambda st, s0: init_follow_state(st, s0, config), in_axes=(-1, 0), out_axes=-1)(
+        state0, jnp.broadcast_to(s0_m, batch))
+    fp = follow_params if per_swimmer_params else jax.tree_util.tree_map(
+        lambda a: jnp.broadcast_to(jnp.asarray(a)[..., None], jnp.shape(a) + batch), follow_params)
+    return fs0, fp
+
+
 def follow_rollout(params: SwimmerParams, state0: PlantState, follow_params: FollowParams, path, rollout_config: RolloutConfig,
                    config: FollowConfig = FollowConfig(), key=None, s0_m=None, coils=None, per_swimmer_params=False):
     """Closed-loop rollout for one swimmer or a batch (state with a trailing axis N).
@@ -229,19 +245,30 @@ def follow_rollout(params: SwimmerParams, state0: PlantState, follow_params: Fol
     global closest point of the start position unless ``s0_m`` is given.
     """
     controller, field_fn = make_follow_controller(path, config, rollout_config.frame_period_s, coils)
-    batch = state0.position_m.shape[1:]
     key = jax.random.PRNGKey(0) if key is None else key
-    if s0_m is None:
-        s0_m = jax.vmap(lambda p: _initial_s(path, p), in_axes=-1)(state0.position_m) if batch else _initial_s(path, state0.position_m)
-    if batch:
-        fs0 = jax.vmap(lambda st, s0: init_follow_state(st, s0, config), in_axes=(-1, 0), out_axes=-1)(
-            state0, jnp.broadcast_to(s0_m, batch))
-        fp = follow_params if per_swimmer_params else jax.tree_util.tree_map(
-            lambda a: jnp.broadcast_to(jnp.asarray(a)[..., None], jnp.shape(a) + batch), follow_params)
-    else:
-        fs0 = init_follow_state(state0, s0_m, config)
-        fp = follow_params
-    return rollout(params, state0, rollout_config, field_fn=field_fn, controller=controller, ctrl_state=(fs0, fp), key=key)
+    ctrl_state = follow_start(state0, follow_params, path, config, s0_m, per_swimmer_params)
+    return rollout(params, state0, rollout_config, field_fn=field_fn, controller=controller, ctrl_state=ctrl_state, key=key)
+
+
+def follow_carry(state0: PlantState, ctrl_state, path, frame_period_s: float, config: FollowConfig = FollowConfig(),
+                 coils=None, key=None):
+    """``(state, ctrl_state, command)`` to start :func:`follow_piece` from (the command: zeros)."""
+    controller, _ = make_follow_controller(path, config, frame_period_s, coils)
+    return state0, ctrl_state, zero_command(controller, ctrl_state, state0, key)
+
+
+def follow_piece(params: SwimmerParams, carry, path, rollout_config: RolloutConfig, config: FollowConfig = FollowConfig(),
+                 key=None, frame0=0, coils=None):
+    """``rollout_config.n_frames`` frames of a closed-loop run from ``carry`` (:func:`follow_carry`,
+    or the carry a previous piece returned), frame index ``frame0`` on: returns
+    ``(trajectory, carry)``.  Pieces chained this way are the frames of one
+    :func:`follow_rollout` with the same ``key`` (same noise draws, same times), and one compiled
+    piece serves runs of any length."""
+    controller, field_fn = make_follow_controller(path, config, rollout_config.frame_period_s, coils)
+    key = jax.random.PRNGKey(0) if key is None else key
+    state, ctrl_state, command = carry
+    return rollout(params, state, rollout_config, field_fn=field_fn, controller=controller, ctrl_state=ctrl_state,
+                   command=command, key=key, frame0=frame0, return_carry=True)
 
 
 def _initial_s(path, p):

@@ -44,6 +44,7 @@ import time
 import jax
 import jax.numpy as jnp
 import numpy as np
+from tqdm.auto import tqdm
 
 from helixjax import paths, presets
 from helixjax.checks import require_float64
@@ -51,14 +52,14 @@ from helixjax.compile_options import fast_compile_options
 from helixjax.error_kinematics import errors_from_pose
 from helixjax.fields import field_at
 from helixjax.figures import plot_trajectories
-from helixjax.rollout import rollout, RolloutConfig
+from helixjax.rollout import rollout, RolloutConfig, Trajectory
 from helixjax.rotations import body_axes
 from helixjax.scale import brownian_floor_m, swimmer_scale
 from helixjax.swimmer import mobility_at
 from helixjax.vision.camera_model import load_camera_params
 from helixjax.vision.render import geometry_from_info
 
-from .closed_loop import follow_rollout, FollowConfig
+from .closed_loop import follow_carry, follow_piece, follow_start, FollowConfig
 from .io import params_from_model_file, read_gains
 from .law import simulate_kinematic
 from .metrics import (
@@ -188,8 +189,9 @@ def run_follow(path_name="line", preset="shm", plant="magnetic", open_loop=False
             # camera noise at the swimmer's scale (50 µm at the paper's: microscope resolution for abf)
             sensor = SensorConfig(model=sensing, camera_rate_Hz=fr).scaled(sc.length)
             fcfg = FollowConfig(synthesis=synthesis, sensor=sensor, predict_latency=float(predict_latency))
-            traj = _closed_loop_jit(params_b, state0, fp, steer, cfg, fcfg, key)
-        traj.position_m.block_until_ready()
+            traj = _closed_loop(params_b, state0, fp, steer, cfg, fcfg, key, progress=progress,
+                                desc=f"follow {path_name} ({batch} swimmers)")
+        jax.block_until_ready(traj)
         P = np.asarray(traj.position_m)
         Qt = np.asarray(traj.quat)
         t = np.asarray(traj.t_s)
@@ -253,13 +255,39 @@ def run_follow(path_name="line", preset="shm", plant="magnetic", open_loop=False
 _JIT_CACHE = {}
 
 
-def _closed_loop_jit(params, state0, fp, path, cfg, fcfg, key):
-    if "closed" not in _JIT_CACHE:
+FRAMES_PER_PIECE = 50  # the closed loop runs in pieces of 2 s (25 Hz): one compiled piece for any duration
+
+
+def _closed_loop(params, state0, fp, path, cfg, fcfg, key, progress=False, desc="follow"):
+    """The closed loop of ``cfg.n_frames`` frames as a chain of compiled pieces of
+    ``FRAMES_PER_PIECE`` frames (:func:`.closed_loop.follow_piece`): the same frames as one
+    :func:`.closed_loop.follow_rollout` (same noise draws), one compile for every run length and
+    path of the same kind, and a progress bar over the simulated frames."""
+    if "piece" not in _JIT_CACHE:
         # the classic fusion emitters: the closed loop compiled 7-37 % faster, run time within the
         # VM's drift (benchmarks/README.md, "Compile options")
-        _JIT_CACHE["closed"] = jax.jit(follow_rollout, static_argnames=("rollout_config", "config"),
-                                       compiler_options=fast_compile_options() or None)
-    return _JIT_CACHE["closed"](params, state0, fp, path, rollout_config=cfg, config=fcfg, key=key)
+        opts = fast_compile_options() or None
+        _JIT_CACHE["start"] = jax.jit(lambda st, fp_, path_, Tf, fcfg_, key_: follow_carry(
+            st, follow_start(st, fp_, path_, fcfg_), path_, Tf, fcfg_, key=key_), static_argnames=("Tf", "fcfg_"))
+        _JIT_CACHE["piece"] = jax.jit(follow_piece, static_argnames=("rollout_config", "config"), compiler_options=opts)
+    n, K = cfg.n_frames, FRAMES_PER_PIECE
+    piece_cfg = cfg._replace(n_frames=K)
+    carry = _JIT_CACHE["start"](state0, fp, path, Tf=cfg.frame_period_s, fcfg_=fcfg, key_=key)
+    pieces = []
+    bar = tqdm(total=n, desc=desc, unit="frame", leave=False) if progress else None
+    for frame0 in range(0, n, K):
+        traj, carry = _JIT_CACHE["piece"](params, carry, path, rollout_config=piece_cfg, config=fcfg, key=key,
+                                          frame0=frame0)
+        pieces.append(jax.device_get(traj))
+        if bar is not None:
+            bar.update(min(K, n - frame0))
+    if bar is not None:
+        bar.close()
+    t = np.concatenate([pieces[0].t_s] + [p.t_s[1:] for p in pieces[1:]])[: n + 1]
+    pos = np.concatenate([pieces[0].position_m] + [p.position_m[1:] for p in pieces[1:]], axis=0)[: n + 1]
+    quat = np.concatenate([pieces[0].quat] + [p.quat[1:] for p in pieces[1:]], axis=0)[: n + 1]
+    log = jax.tree_util.tree_map(lambda *a: np.concatenate(a, axis=0)[:n], *[p.log for p in pieces])
+    return Trajectory(t, pos, quat, log)
 
 
 def _open_loop_jit(params, state0, program, key, cfg):

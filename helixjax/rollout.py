@@ -32,7 +32,8 @@ from .swimmer import SwimmerParams, mobility_at
 
 CHECKPOINT_POLICIES = (False, True, "frame", "physics", "substeps")
 
-__all__ = ["CHECKPOINT_POLICIES", "RolloutConfig", "Trajectory", "rollout", "simulate_open_loop", "check_batch", "expand_shared"]
+__all__ = ["CHECKPOINT_POLICIES", "RolloutConfig", "Trajectory", "rollout", "simulate_open_loop", "check_batch", "expand_shared",
+           "batched_controller", "zero_command"]
 
 
 class RolloutConfig(NamedTuple):
@@ -107,6 +108,37 @@ def expand_shared(params: SwimmerParams, batch) -> SwimmerParams:
     return SwimmerParams(*(fix(n, getattr(params, n)) for n in params._fields))
 
 
+def batched_controller(controller: Callable, batch: tuple) -> Callable:
+    """The per-swimmer ``controller`` as one call for the batch (trailing axis N of ``batch``).
+
+    A controller may draw its randomness for the whole batch at once
+    (``controller.draw_batch(key, n)`` → a pytree with a trailing axis n, handed to each swimmer
+    in place of its key) instead of one key split per swimmer."""
+    if not batch:
+        return controller
+    if len(batch) != 1:
+        raise ValueError("closed-loop rollouts take one batch axis (3, N)")
+    n = batch[0]
+    draw = getattr(controller, "draw_batch", None)
+
+    def ctrl(c, x, t, k):
+        if draw is not None:
+            return jax.vmap(controller, in_axes=(-1, -1, None, -1), out_axes=-1)(c, x, t, draw(k, n))
+        keys = jax.random.split(k, n)
+        return jax.vmap(controller, in_axes=(-1, -1, None, 0), out_axes=-1)(c, x, t, keys)
+
+    return ctrl
+
+
+def zero_command(controller: Callable, ctrl_state, state0: PlantState, key=None, t0_s: float = 0.0):
+    """A command of the structure ``controller`` emits, all zeros: the scan carry's initial
+    command (the controller replaces it at the first frame).  Traces one controller call."""
+    ctrl = batched_controller(controller, tuple(state0.position_m.shape[1:]))
+    key = jax.random.PRNGKey(0) if key is None else key
+    _, command, _ = jax.eval_shape(ctrl, ctrl_state, state0, t0_s, key)
+    return jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype), command)
+
+
 def rollout(
     params: SwimmerParams,
     state0: PlantState,
@@ -118,7 +150,9 @@ def rollout(
     ctrl_state=None,
     key=None,
     t0_s: float = 0.0,
-) -> Trajectory:
+    frame0=0,
+    return_carry: bool = False,
+):
     """Integrate the plant over ``config.n_frames`` camera frames.
 
     ``field_fn(command, t_s) -> B_world`` (T, shape (3[, N])); the default
@@ -132,6 +166,12 @@ def rollout(
     (or None) merged into the controller's log of the frame; else ``field_fn`` is mapped
     over the nodes.  Works under ``jax.jit`` (``config``, ``field_fn`` and ``controller`` static),
     ``jax.vmap`` and ``jax.grad``.
+
+    Continuing a run in pieces: ``frame0`` (an int, may be traced) is the index of the first
+    frame — frame k starts at ``t0_s + k T_f`` and draws its noise from ``fold_in(key, k)`` —
+    and ``return_carry=True`` returns ``(trajectory, carry)``, ``carry = (state, ctrl_state,
+    command)`` at the end, to pass back as ``state0``, ``ctrl_state``, ``command`` with
+    ``frame0 + n_frames``: the pieces are the frames of one long rollout.
     """
     _validate_config(config)
     batch = check_batch(params, state0)
@@ -147,23 +187,7 @@ def rollout(
     dt = config.dt_s
     n_sub = int(config.substeps)
 
-    if controller is not None and batch:
-        n = batch[0]
-        if len(batch) != 1:
-            raise ValueError("closed-loop rollouts take one batch axis (3, N)")
-
-        # a controller may draw its randomness for the whole batch at once
-        # (``controller.draw_batch(key, n)`` → a pytree with a trailing axis n, handed to
-        # each swimmer in place of its key) instead of one key split per swimmer
-        draw = getattr(controller, "draw_batch", None)
-
-        def ctrl(c, x, t, k):
-            if draw is not None:
-                return jax.vmap(controller, in_axes=(-1, -1, None, -1), out_axes=-1)(c, x, t, draw(k, n))
-            keys = jax.random.split(k, n)
-            return jax.vmap(controller, in_axes=(-1, -1, None, 0), out_axes=-1)(c, x, t, keys)
-    else:
-        ctrl = controller
+    ctrl = batched_controller(controller, batch) if controller is not None else None
 
     # a run-time array of ones (not foldable by XLA): dividing the stage rates by it makes
     # XLA materialise them once instead of recomputing them inside every consumer
@@ -222,7 +246,7 @@ def rollout(
 
     def frame(carry, k_index):
         state, c, cmd = carry
-        t = t0_s + k_index * config.frame_period_s
+        t = t0_s + k_index * config.frame_period_s  # k_index: the frame's index in the whole run
         k_frame = jax.random.fold_in(key, k_index)
         k_ctrl, k_plant = jax.random.split(k_frame)
         log = None
@@ -236,16 +260,15 @@ def rollout(
     if config.checkpoint in ("physics", "substeps"):
         physics = jax.checkpoint(physics)
     body = jax.checkpoint(frame) if config.checkpoint in (True, "frame") else frame
-    init = (state0, ctrl_state, command)
     if ctrl is not None and command is None:
-        # the scan carry needs a command of the right structure: ask once
-        _, command, _ = jax.eval_shape(ctrl, ctrl_state, state0, t0_s, key)
-        init = (state0, ctrl_state, jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype), command))
-    (_, _, _), (states, logs) = jax.lax.scan(body, init, jnp.arange(config.n_frames))
-    t = t0_s + jnp.arange(config.n_frames + 1) * config.frame_period_s
+        command = zero_command(controller, ctrl_state, state0, key, t0_s)  # the scan carry's structure
+    init = (state0, ctrl_state, command)
+    carry, (states, logs) = jax.lax.scan(body, init, frame0 + jnp.arange(config.n_frames))
+    t = t0_s + (frame0 + jnp.arange(config.n_frames + 1)) * config.frame_period_s
     pos = jnp.concatenate([state0.position_m[None], states.position_m], axis=0)
     quat = jnp.concatenate([state0.quat[None], states.quat], axis=0)
-    return Trajectory(t, pos, quat, logs)
+    traj = Trajectory(t, pos, quat, logs)
+    return (traj, carry) if return_carry else traj
 
 
 def simulate_open_loop(params, state0, program, config, key=None, field_fn=field_at) -> Trajectory:

@@ -19,7 +19,7 @@ import jax.numpy as jnp
 
 from helixjax.logs import Log, read_log
 from helixjax.model_file import ModelFile, model_from_mobility, read_model
-from helixjax.presets import f_step_out_Hz
+from helixjax.presets import f_step_out_Hz, held_spin_terms
 from helixjax.swimmer import make_swimmer
 
 from . import fit as F
@@ -148,11 +148,7 @@ def check_follows_field(lg, M, mu_ref, *, name="log"):
             f"{name}: the field turns at {np.median(f_fr):.3g} Hz, above the step-out frequency "
             f"{np.median(fso):.3g} Hz of the initial model throughout the log: the swimmer is past step-out "
             "(asynchronous) and the synchronous-plant fit would be meaningless; nothing fitted")
-    Mm = np.asarray(M) * mu_ref / float(lg.meta["viscosity_Pa_s"])
-    A, D, C = Mm[:3, :3], Mm[:3, 3:], Mm[3:, 3:]
-    k = (D @ np.linalg.inv(C))[0, 0]
-    Ap = A - D @ np.linalg.solve(C, D.T)
-    apar = Ap[0, 0]
+    k, apar, _ = (float(v) for v in held_spin_terms(p))  # (D C⁻¹)_xx, a′_∥ at the log's viscosity
     W = float(lg.meta["net_weight_N"])
     rate = float(np.median(np.diff(lg.t_s)))
     per = max(3, int(round(1.0 / rate)))

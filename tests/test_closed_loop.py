@@ -63,6 +63,28 @@ def test_batch_of_1024_matches_single_runs():
         np.testing.assert_allclose(single.position_m[..., 0], batched0.position_m[..., i], rtol=1e-9, atol=1e-12)
 
 
+def test_follow_in_pieces_is_one_rollout():
+    """follow's closed loop runs as a chain of compiled pieces (carry and frame index handed on):
+    the same frames, noise draws and logs as one rollout — here 2 pieces, the last one cut."""
+    params, info = presets.preset("shm")
+    path = S.make_path("helix")
+    fp = S.default_follow_params(params, info)
+    st = S.initial_states(path, 2, np.random.default_rng(0), delta_theta_i_rad=float(fp.law.delta_theta_i_rad))
+    cfg = RolloutConfig(dt_s=0.008, substeps=5, n_frames=F.FRAMES_PER_PIECE + 7)
+    fcfg, key = FollowConfig("model"), jax.random.PRNGKey(3)
+    ref = jax.jit(follow_rollout, static_argnames=("rollout_config", "config"))(
+        params, st, fp, path, rollout_config=cfg, config=fcfg, key=key)
+    got = F._closed_loop(params, st, fp, path, cfg, fcfg, key)
+    np.testing.assert_array_equal(got.t_s, ref.t_s)
+    np.testing.assert_allclose(got.position_m, ref.position_m, rtol=0, atol=1e-12)  # m (round-off: ~1e-17)
+    np.testing.assert_allclose(got.quat, ref.quat, rtol=0, atol=1e-11)
+    assert set(got.log) == set(ref.log)
+    for k in ref.log:  # noise draws included: the measured poses agree to round-off
+        a, b = np.asarray(ref.log[k], dtype=float), np.asarray(got.log[k], dtype=float)
+        assert a.shape == b.shape, k
+        np.testing.assert_allclose(b, a, rtol=1e-9, atol=1e-12, err_msg=k)
+
+
 def test_bad_input_errors():
     with pytest.raises(ValueError, match="--path must be one of"):
         S.make_path("spiral")
