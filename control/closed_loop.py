@@ -2,16 +2,17 @@
 
 One camera frame of the loop (DESIGN §5):
 
-    measurement (latency, noise, drops; sensing.py)
+    measurement (latency, noise, drops; actuation/sensing.py)
       → projection s_k = project(path, p̂_k, s_{k−1})        (tracks s, never jumps turns)
       → errors q = (s, d_y, θde, d_z, θie)                    (eq. 6, corrected conventions)
-      → chained form + law (25)–(29) → (Ω_y, Ω_z)             (law.py; saturated)
-      → field synthesis: paper (30)–(31) or model-based        (synthesis.py)
-      → coil limits, currents and voltages                     (coils.py, in the field_fn)
+      → chained form + law (25)–(29) → (Ω_y, Ω_z)             (law/feedback.py; saturated)
+      → field synthesis: paper (30)–(31) or model-based        (synthesis/, frame_command)
+      → coil limits, currents and voltages                     (actuation/coils.py, in the field_fn)
 
 :func:`make_follow_controller` returns ``controller(ctrl_state, true_state, t_s, key)``
 for :func:`helixjax.rollout.rollout` and the matching ``field_fn``; :func:`follow_rollout`
-runs a batch.  Parameters (gains, compensation angles, field gain λ, the model for the
+runs a batch; :func:`follow_start`, :func:`follow_carry` and :func:`follow_piece` run it in
+pieces (one compiled piece for any duration).  Parameters (gains, compensation angles, field gain λ, the model for the
 synthesis) are a differentiable pytree (:class:`FollowParams`); the static choices are
 :class:`FollowConfig`.
 """

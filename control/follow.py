@@ -60,7 +60,7 @@ from helixjax.vision.camera_model import load_camera_params
 from helixjax.vision.render import geometry_from_info
 
 from .closed_loop import follow_carry, follow_piece, follow_start, FollowConfig
-from .io import params_from_model_file, read_gains
+from .io import GAIN_KEYS, params_from_model_file, read_gains
 from .law import simulate_kinematic
 from .metrics import (
     CONVERGED_TOL_M, STEADY_END_MARGIN_M, axes_of_quats, chosen_point_errors, convergence_counts,
@@ -97,7 +97,7 @@ def run_follow(path_name="line", preset="shm", plant="magnetic", open_loop=False
     calibrated cameras of ``cameras`` = cameras.json, helixjax.vision.camera_model).
     ``predict_latency``: the fraction of the camera latency over which the measured pose is carried
     forward by the last command before steering (:class:`.closed_loop.FollowConfig`); default
-    :func:`.closed_loop.default_predict_latency` of the swimmer (0.5 for abf, 0 for the paper's).
+    :func:`.scenarios.default_predict_latency` of the swimmer (0.5 for abf, 0 for the paper's).
     """
     require_float64("run_follow")
     if sensing not in ("gaussian", "camera"):
@@ -212,7 +212,7 @@ def run_follow(path_name="line", preset="shm", plant="magnetic", open_loop=False
     summary = {"path": path_name, "preset": preset, "plant": plant, "open_loop": bool(open_loop),
                "synthesis": None if (open_loop or plant == "kinematic") else synthesis, "batch": batch, "seed": seed,
                "duration_s": float(t[-1]), "path_length_m": L, "freq_Hz": float(fp.freq_Hz),
-               "delta_theta_i_rad": di, "gains": {k: float(v) for k, v in zip(("kd1_per_m2", "kt1_per_m", "kd2_per_m2", "kt2_per_m"), fp.law[:4])},
+               "delta_theta_i_rad": di, "gains": {k: float(getattr(fp.law, k)) for k in GAIN_KEYS},
                "lam_T_s_per_rad": float(fp.lam_T_s_per_rad), "model": model_file or f"preset {preset} (true)",
                "sensing": sensing if sensing == "gaussian" else f"camera ({cameras})",
                "predict_latency": None if open_loop or plant == "kinematic" else float(predict_latency),
