@@ -251,10 +251,12 @@ def follow_rollout(params: SwimmerParams, state0: PlantState, follow_params: Fol
     return rollout(params, state0, rollout_config, field_fn=field_fn, controller=controller, ctrl_state=ctrl_state, key=key)
 
 
-def follow_carry(state0: PlantState, ctrl_state, path, frame_period_s: float, config: FollowConfig = FollowConfig(),
-                 coils=None, key=None):
-    """``(state, ctrl_state, command)`` to start :func:`follow_piece` from (the command: zeros)."""
+def follow_carry(state0: PlantState, follow_params: FollowParams, path, frame_period_s: float,
+                 config: FollowConfig = FollowConfig(), s0_m=None, per_swimmer_params=False, coils=None, key=None):
+    """``(state, ctrl_state, command)`` at the start of a run, for :func:`follow_piece`: the
+    controller state of :func:`follow_start` and a zero command (the first frame replaces it)."""
     controller, _ = make_follow_controller(path, config, frame_period_s, coils)
+    ctrl_state = follow_start(state0, follow_params, path, config, s0_m, per_swimmer_params)
     return state0, ctrl_state, zero_command(controller, ctrl_state, state0, key)
 
 

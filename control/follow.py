@@ -59,7 +59,7 @@ from helixjax.swimmer import mobility_at
 from helixjax.vision.camera_model import load_camera_params
 from helixjax.vision.render import geometry_from_info
 
-from .closed_loop import follow_carry, follow_piece, follow_start, FollowConfig
+from .closed_loop import follow_carry, follow_piece, FollowConfig
 from .io import GAIN_KEYS, params_from_model_file, read_gains
 from .law import simulate_kinematic
 from .metrics import (
@@ -68,6 +68,7 @@ from .metrics import (
 )
 from .on_path import describe_point, on_path_setup
 from .open_loop import open_loop_program
+from .synthesis import check_synthesis
 from .scenarios import (
     CLOSED_LOOP_DT_SCALE, default_follow_params, default_gains, default_predict_latency, initial_states,
     make_path
@@ -76,6 +77,7 @@ from .actuation.coils import default_coils, limited_field_fn
 from .actuation.sensing import SensorConfig
 
 __all__ = ["run_follow", "write_reference_csv"]
+
 
 def run_follow(path_name="line", preset="shm", plant="magnetic", open_loop=False, batch=4, seed=0, out="out/follow",
                synthesis="model", model_file=None, gains_file=None, duration_s=None, freq_Hz=None,
@@ -100,6 +102,7 @@ def run_follow(path_name="line", preset="shm", plant="magnetic", open_loop=False
     :func:`.scenarios.default_predict_latency` of the swimmer (0.5 for abf, 0 for the paper's).
     """
     require_float64("run_follow")
+    check_synthesis(synthesis, "--synthesis")
     if sensing not in ("gaussian", "camera"):
         raise ValueError(f"--sensing must be 'gaussian' or 'camera'; got {sensing!r}")
     if sensing == "camera" and cameras is None:
@@ -166,7 +169,6 @@ def run_follow(path_name="line", preset="shm", plant="magnetic", open_loop=False
         def one(st):
             s0 = paths.project(path, st.position_m, jnp.asarray(0.005))
             x_B = body_axes(st.quat)[0]
-
             return jnp.stack(errors_from_pose(paths.frame_at(path, s0), s0, st.position_m, x_B, 0.0, di))
 
         q0 = jax.vmap(one, in_axes=-1)(state0)
@@ -267,12 +269,11 @@ def _closed_loop(params, state0, fp, path, cfg, fcfg, key, progress=False, desc=
         # the classic fusion emitters: the closed loop compiled 7-37 % faster, run time within the
         # VM's drift (benchmarks/README.md, "Compile options")
         opts = fast_compile_options() or None
-        _JIT_CACHE["start"] = jax.jit(lambda st, fp_, path_, Tf, fcfg_, key_: follow_carry(
-            st, follow_start(st, fp_, path_, fcfg_), path_, Tf, fcfg_, key=key_), static_argnames=("Tf", "fcfg_"))
+        _JIT_CACHE["start"] = jax.jit(follow_carry, static_argnames=("frame_period_s", "config"))
         _JIT_CACHE["piece"] = jax.jit(follow_piece, static_argnames=("rollout_config", "config"), compiler_options=opts)
     n, K = cfg.n_frames, FRAMES_PER_PIECE
     piece_cfg = cfg._replace(n_frames=K)
-    carry = _JIT_CACHE["start"](state0, fp, path, Tf=cfg.frame_period_s, fcfg_=fcfg, key_=key)
+    carry = _JIT_CACHE["start"](state0, fp, path, frame_period_s=cfg.frame_period_s, config=fcfg, key=key)
     pieces = []
     bar = tqdm(total=n, desc=desc, unit="frame", leave=False) if progress else None
     for frame0 in range(0, n, K):
@@ -283,11 +284,13 @@ def _closed_loop(params, state0, fp, path, cfg, fcfg, key, progress=False, desc=
             bar.update(min(K, n - frame0))
     if bar is not None:
         bar.close()
-    t = np.concatenate([pieces[0].t_s] + [p.t_s[1:] for p in pieces[1:]])[: n + 1]
-    pos = np.concatenate([pieces[0].position_m] + [p.position_m[1:] for p in pieces[1:]], axis=0)[: n + 1]
-    quat = np.concatenate([pieces[0].quat] + [p.quat[1:] for p in pieces[1:]], axis=0)[: n + 1]
     log = jax.tree_util.tree_map(lambda *a: np.concatenate(a, axis=0)[:n], *[p.log for p in pieces])
-    return Trajectory(t, pos, quat, log)
+    return Trajectory(*(_chain([getattr(p, f) for p in pieces], n + 1) for f in ("t_s", "position_m", "quat")), log)
+
+
+def _chain(states, n):
+    """The first ``n`` states of consecutive pieces (each piece's first state is the previous one's last)."""
+    return np.concatenate([states[0]] + [a[1:] for a in states[1:]], axis=0)[:n]
 
 
 def _open_loop_jit(params, state0, program, key, cfg):

@@ -28,7 +28,7 @@ from .open_loop import nominal_velocity
 from .synthesis import paper_gain_T_s_per_rad
 
 __all__ = ["PAPER_PATHS", "FRAME_RATE_HZ", "CLOSED_LOOP_DT_SCALE", "make_path", "initial_states", "default_gains",
-           "default_follow_params", "default_predict_latency", "default_gain_length_factor"]
+           "default_follow_params", "default_predict_latency", "default_gain_length_factor", "start_poses"]
 
 PAPER_PATHS = ("line", "helix", "sinusoid")
 FRAME_RATE_HZ = 25.0
@@ -134,21 +134,25 @@ def initial_states(path, n, rng, offset_m=5e-3, heading_error_rad=math.radians(3
     """Start poses: the controlled point (O_G + ℓ x_B, ℓ = ``reference_offset_m``)
     ``offset_m`` off the path at arc length ``s_start_m`` (random direction ⊥ tangent), the
     axis turned by ``heading_error_rad`` (random side) from the tilted tangent."""
-    fr = jax.tree_util.tree_map(lambda a: a[0], paths.frames_along(path, jnp.asarray([s_start_m])))
     ang = rng.uniform(0, 2 * np.pi, n)
     side = rng.choice([-1.0, 1.0], n)
     roll = rng.uniform(0, 2 * np.pi, n)
-    off = jnp.broadcast_to(jnp.asarray(offset_m, dtype=float), (n,))
-    head = jnp.asarray(heading_error_rad, dtype=float)
-    return _start_poses(fr, jnp.asarray(ang), jnp.asarray(side), jnp.asarray(roll), off, head,
-                        float(delta_theta_i_rad), float(reference_offset_m))
+    return start_poses(path, s_start_m, ang, side, roll, offset_m, heading_error_rad, delta_theta_i_rad,
+                       reference_offset_m)
 
 
 @jax.jit
-def _start_poses(fr, ang, side, roll, offset_m, heading_error_rad, delta_theta_i_rad, reference_offset_m):
-    """:func:`initial_states` from its random draws (one compiled program)."""
+def start_poses(path, s_start_m, direction_rad, side, roll_rad, offset_m, heading_error_rad, delta_theta_i_rad=0.0,
+                reference_offset_m=0.0) -> PlantState:
+    """Start poses (one compiled program) from their draws ``direction_rad``, ``side`` (±1) and
+    ``roll_rad`` (n,): the controlled point (O_G + ℓ x_B, ℓ = ``reference_offset_m``)
+    ``offset_m`` (scalar or (n,)) off the path at ``s_start_m`` along cos(direction) y_F +
+    sin(direction) z_F, the axis turned in azimuth by ``side`` · ``heading_error_rad`` from the
+    δθi-tilted tangent, rolled by ``roll_rad``."""
+    fr = paths.frame_at(path, s_start_m)
+    ang, side, roll = (jnp.asarray(a, dtype=fr.point.dtype) for a in (direction_rad, side, roll_rad))
     off = jnp.cos(ang)[None] * fr.y_F[:, None] + jnp.sin(ang)[None] * fr.z_F[:, None]
-    p_ref = fr.point[:, None] + offset_m[None] * off
+    p_ref = fr.point[:, None] + jnp.broadcast_to(offset_m, ang.shape)[None] * off
     td0, ti0 = rotations.angles_from_axis(axis_from_disturbance(fr.x_F, 0.0, delta_theta_i_rad))
     q0 = rotations.quat_from_angles(td0 + side * heading_error_rad, jnp.full(ang.shape, ti0), roll)
     x_B = rotations.body_axes(q0)[0]

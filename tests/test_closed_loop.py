@@ -90,6 +90,8 @@ def test_bad_input_errors():
         S.make_path("spiral")
     with pytest.raises(ValueError, match="name must be one of"):
         F.run_follow("line", preset="nanobot", write=False)
+    with pytest.raises(ValueError, match=r"--synthesis must be one of \('paper', 'model'\); got 'bogus'"):
+        F.run_follow("line", synthesis="bogus", write=False)  # before any setup work
     params, info = presets.preset("shm")
     with pytest.raises(ValueError, match="kd1_per_m2"):
         S.default_follow_params(params, info, gains=Gains(kd1_per_m2=-1.0))

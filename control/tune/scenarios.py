@@ -10,13 +10,9 @@ import numpy as np
 import jax
 import jax.numpy as jnp
 
-from helixjax import paths, rotations
-from helixjax.heading import axis_from_disturbance
-from helixjax.plant import PlantState
-
 from .settings import DEFAULTS, DEG, TuneSettings, settings_length_scale
 from ..closed_loop import chosen_point_offset_m
-from ..scenarios import initial_states
+from ..scenarios import initial_states, start_poses
 
 __all__ = ["Scenarios", "make_scenarios", "make_stress_scenarios"]
 
@@ -56,18 +52,12 @@ def make_stress_scenarios(path, fp, true_params, info, n, seed, s: TuneSettings 
     if n < 1:
         raise ValueError(f"the scenario set is empty (batch {n}); need ≥ 1 scenario")
     s_start = 0.01 * settings_length_scale(s)
-    fr = paths.frame_at(path, s_start)
     ang = -0.5 * math.pi + (np.linspace(-25.0, 25.0, n) if n > 1 else np.zeros(1)) * DEG
     z0 = float(s.offset_range_m[1])
-    off = np.cos(ang)[None] * np.asarray(fr.y_F)[:, None] + np.sin(ang)[None] * np.asarray(fr.z_F)[:, None]
-    p_ref = np.asarray(fr.point)[:, None] + z0 * off
     side = np.where(np.arange(n) % 2 == 0, 1.0, -1.0)
-    di, ell = float(fp.law.delta_theta_i_rad), float(chosen_point_offset_m(fp))
-    td0, ti0 = (float(a) for a in rotations.angles_from_axis(axis_from_disturbance(fr.x_F, 0.0, di)))
     roll = np.random.default_rng(seed).uniform(0, 2 * np.pi, n)
-    q0 = rotations.quat_from_angles(jnp.asarray(td0 + side * s.heading_max_rad), jnp.full(n, ti0), jnp.asarray(roll))
-    x_B = np.asarray(rotations.body_axes(q0)[0])
-    state0 = PlantState(jnp.asarray(p_ref - ell * x_B), q0)
+    state0 = start_poses(path, s_start, ang, side, roll, z0, s.heading_max_rad, float(fp.law.delta_theta_i_rad),
+                         float(chosen_point_offset_m(fp)))
     plant = true_params._replace(viscosity_Pa_s=jnp.asarray(np.full(n, float(info.viscosity_Pa_s))),
                                  disturbance_force_N=jnp.asarray(np.repeat(np.asarray(true_params.disturbance_force_N)[:, None], n, 1)))
     return Scenarios(state0, plant, jax.random.PRNGKey(int(seed)), np.full(n, z0), np.full(n, s.heading_max_rad))

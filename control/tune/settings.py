@@ -11,6 +11,7 @@ from helixjax.scale import swimmer_scale
 from .memory import BYTES_FIXED, estimate_grad_bytes, memory_limit_bytes
 from .params import check_initial_gains, theta_names, zeta_of_gains
 from ..scenarios import FRAME_RATE_HZ
+from ..synthesis import check_synthesis
 
 __all__ = ["TuneSettings", "DEFAULTS", "DEG", "scaled_settings", "settings_length_scale", "physics_step", "training_frames", "evaluation_frames", "check_settings"]
 
@@ -104,8 +105,7 @@ def evaluation_frames(s: TuneSettings):
 
 def check_settings(s: TuneSettings, info=None, gains=None):
     """ValueError for bad settings, before anything is compiled (the memory check needs ``info``)."""
-    if s.synthesis not in ("model", "paper"):
-        raise ValueError(f"--synthesis must be 'model' or 'paper'; got {s.synthesis!r}")
+    check_synthesis(s.synthesis, "--synthesis")
     if s.grad_mode not in ("reverse", "forward"):
         raise ValueError(f"grad_mode must be 'reverse' or 'forward'; got {s.grad_mode!r}")
     if int(s.batch) < 1:
