@@ -73,17 +73,30 @@ class FollowParams(NamedTuple):
 
 
 def centre_of_mobility_offset_m(model: SwimmerParams):
-    """ℓ along x_B of the point whose transverse rotation–translation coupling vanishes.
+    """ℓ (m) along x_B from O_G of the point that the magnetic steering torque turns without
+    sweeping it sideways: ℓ = −D_yz / C_zz for the magnet along y_B.
 
-    Moving the reference point by r changes the coupling block to D_P = D − [r]× C (eq. 3
-    about P).  For r = ℓ x_B the transverse entries are D_yz + ℓ C_zz and D_zy − ℓ C_yy;
-    ℓ minimises their squares: ℓ = (D_zy C_yy − D_yz C_zz)/(C_yy² + C_zz²).  About that
-    point steering turns the swimmer without sweeping it sideways, which is what the
-    kinematic model (eq. 9: velocity along x_d) assumes.
+    The field's torque m × B has no component along the moment m: with m along y_B the spin
+    torque T_x and the steering torque T_z (modulated at the spin frequency, eqs. 30–31) are all
+    the loop applies (a moment elsewhere in the y–z plane: n = x_B × m̂ for z_B and s = n × x_B
+    for y_B below).  The point P = O_G + ℓ x_B moves at v + ω × ℓ x_B; the steering torque gives it
+    the sideways velocity (D_yz + ℓ C_zz) T_z along y_B (eq. 3 about P: D_P = D − [ℓ x_B]× C), which
+    vanishes at ℓ = −D_yz/C_zz.  About that point steering turns the swimmer without sweeping it
+    sideways, which is what the kinematic model (eq. 9: velocity along x_d) assumes.  For a
+    transversely isotropic swimmer (C_yy = C_zz, D_zy = −D_yz about O_G) it is the centre of
+    mobility; unlike a fit of both transverse pairs it does not use C_yy and D_zy, which the
+    field never drives (an identified model holds them at neutral values or fits them from the
+    weight or the diffusion alone: on the abf demo's model C_yy came out 4.6× the truth and
+    steering the least-squares point of both pairs left the sinusoid at 27× the Brownian floor,
+    against 4.6× with this one; docs/derivations.md, "Which point is controlled").
     """
     M = mobility_at(model)
     D, C = M[:3, 3:], M[3:, 3:]
-    return (D[2, 1] * C[1, 1] - D[1, 2] * C[2, 2]) / (C[1, 1] ** 2 + C[2, 2] ** 2)
+    x_B = jnp.array([1.0, 0.0, 0.0], M.dtype)
+    n = jnp.cross(x_B, model.moment_body_A_m2)
+    n = n / jnp.linalg.norm(n)  # steering-torque axis (z_B for m ∥ y_B)
+    s = jnp.cross(n, x_B)  # the sideways direction it sweeps (y_B)
+    return -(s @ (D @ n)) / (s @ jnp.cross(C @ n, x_B))
 
 
 def chosen_point_offset_m(fp: FollowParams):

@@ -180,11 +180,13 @@ def _report(out, truth, fit, gains_path, rows, rows_default, t_identify, t_tune,
              f"{_unit(preset)[1]}.", "",
              "## Identified parameters against the truth", "",
              "| parameter | identified ± std | truth | error |", "|---|---|---|---|"]
+    held = set(fit.quality.get("held_at_initial") or ())
     for name, v in fit.values.items():
         t = tv.get(name)
         sd = fit.std.get(name)
         err = "" if (t is None or abs(t) < 1e-300 or v is None) else f"{100 * (v - t) / abs(t):+.2f} %"
-        lines.append(f"| {name} | {_fmt(v, sd)} | {'' if t is None else f'{t:.5g}'} | {err} |")
+        shown = f"{_fmt(v, sd)} (not driven by the field: no standard error)" if name in held else _fmt(v, sd)
+        lines.append(f"| {name} | {shown} | {'' if t is None else f'{t:.5g}'} | {err} |")
     if fit.warnings:
         lines += ["", "Warnings of the fit:", ""] + [f"- {w}" for w in fit.warnings]
     lines += ["", f"Fit quality: `{json.dumps({k: v for k, v in fit.quality.items() if isinstance(v, (int, float))})}`",

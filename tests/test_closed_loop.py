@@ -85,6 +85,41 @@ def test_follow_in_pieces_is_one_rollout():
         np.testing.assert_allclose(b, a, rtol=1e-9, atol=1e-12, err_msg=k)
 
 
+def test_steering_point_is_not_swept_sideways_and_ignores_the_undriven_entries():
+    """The steering point O_G + ℓ x_B (closed_loop.centre_of_mobility_offset_m): the field's
+    steering torque (about z_B, ⊥ the moment along y_B) moves it along the axis only, for
+    swimmers of the independent generator (helix + head, not transversely isotropic, O_G either
+    side of the centre of mobility) through the plant's eq. 3; and ℓ does not depend on C_yy and
+    D_zy, which the field never drives (an identified model can hold them anywhere: the abf
+    demo's came out C_yy 4.6× the truth, D_zy of the wrong sign)."""
+    import sys
+    sys.path.insert(0, __file__.rsplit("/", 1)[0])
+    import swimmer_generator as G
+    from helixjax.plant import PlantState, twist_body
+    from helixjax.swimmer import make_swimmer
+    from helixjax.control.closed_loop import centre_of_mobility_offset_m
+
+    rng = np.random.default_rng(7)
+    for lever in (None, -3e-3, 2e-3):
+        sw = G.random_swimmer(rng, lever_arm_m=lever)
+        M = np.asarray(sw.mobility)
+        assert abs(M[4, 4] / M[5, 5] - 1) > 1e-3  # not transversely isotropic
+        p = make_swimmer(M, [0.0, sw.magnetic_moment_A_m2, 0.0], reference_viscosity_Pa_s=sw.viscosity_Pa_s)
+        ell = float(centre_of_mobility_offset_m(p))
+        state = PlantState(jnp.zeros(3), jnp.array([1.0, 0.0, 0.0, 0.0]))
+        # B along x_W = x_B: torque m y_B × B x_B = −m B z_B, a pure steering torque
+        v, w = (np.asarray(a) for a in twist_body(p, state, jnp.array([1e-3, 0.0, 0.0])))
+        v_point = v + np.cross(w, [ell, 0.0, 0.0])
+        assert abs(v_point[1]) < 1e-9 * abs(v[1]), (v, w, ell)  # O_G itself is swept sideways
+        assert abs(ell + sw.lever_arm_m) < 0.3 * abs(sw.lever_arm_m)  # about the centre of mobility
+        M2 = M.copy()
+        M2[4, 4] *= 4.6
+        M2[2, 4] = M2[4, 2] = -M[2, 4]
+        assert np.linalg.eigvalsh(M2).min() > 0
+        p2 = p._replace(mobility_ref=jnp.asarray(M2))
+        assert float(centre_of_mobility_offset_m(p2)) == pytest.approx(ell, rel=1e-12)
+
+
 def test_bad_input_errors():
     with pytest.raises(ValueError, match="--path must be one of"):
         S.make_path("spiral")

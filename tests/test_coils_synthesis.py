@@ -259,6 +259,26 @@ def test_model_synthesis_weightless_small_and_pure_yaw(shm):
     assert abs(Oz_m - 0.3) < 0.01 * 0.3 and abs(Oy_m) < 0.01 * 0.3, (Oy_m, Oz_m)
 
 
+def test_paper_gain_is_set_by_the_steering_mobility(shm):
+    """λ* = π/(2 |m| C_zz) (eq. 31's gain): the torque of B∥ is about z_B = x_B × m̂ only, so
+    C_yy — never driven, held anywhere by an identified model — does not change it (the
+    plant's rates do not depend on it either); and on the weightless swimmer the paper's
+    synthesis with it gives the commanded yaw rate over whole turns to its own accuracy (8 %
+    low here, with a 0.04 rad/s pitch: the sign switching of (31), not the gain; the old
+    c⊥ = (C_yy + C_zz)/2 would give half the rate on this model)."""
+    params, info = shm
+    p0 = params._replace(net_weight_N=jnp.zeros_like(params.net_weight_N))
+    M3 = np.array(p0.mobility_ref)
+    M3[4, 4] *= 3.0
+    p3 = p0._replace(mobility_ref=jnp.asarray(M3))
+    C = np.asarray(p0.mobility_ref)[3:, 3:]
+    m = float(np.linalg.norm(np.asarray(p0.moment_body_A_m2)))
+    assert float(sy.paper_gain_T_s_per_rad(p0)) == pytest.approx(math.pi / (2 * m * C[2, 2]), rel=1e-12)
+    assert float(sy.paper_gain_T_s_per_rad(p3)) == pytest.approx(float(sy.paper_gain_T_s_per_rad(p0)), rel=1e-12)
+    Oy_m, Oz_m, _ = _measured_rates(p3, info, "paper", 0.0, 0.3)
+    assert abs(Oz_m - 0.3) < 0.12 * 0.3, (Oy_m, Oz_m)
+
+
 def test_model_field_properties(shm):
     params, info = shm
     mf = jax.jit(sy.model_field)

@@ -71,9 +71,15 @@ def paper_field(x_B, freq_Hz, B0_T, Omega_world_rad_s, lam_T_s_per_rad, phase_ra
 
 
 def paper_gain_T_s_per_rad(params: SwimmerParams):
-    """λ* = π / (2 |m| c⊥), c⊥ = (C_yy + C_zz)/2: the gain of (31) that turns, on a
-    turn average with continuous sign, into the commanded rate (weightless model)."""
+    """λ* = π / (2 |m| c_zM), c_zM = z_Mᵀ C z_M with z_M = x_B × m̂ (C_zz for the magnet along
+    y_B): the gain of (31) that turns, on a turn average with continuous sign, into the
+    commanded rate (weightless model).  B∥ x_B exerts the torque m × B∥ about z_M only (never
+    about the moment), so the steering mobility is C's z_M entry; C_yy, which the field never
+    drives and an identified model may hold far from the truth, does not enter."""
     _, _, C = mobility_blocks(params)
-    m = jnp.sqrt(dot(params.moment_body_A_m2, params.moment_body_A_m2))
-    return jnp.pi / (2.0 * m * 0.5 * (C[1, 1] + C[2, 2]))
+    m = jnp.asarray(params.moment_body_A_m2)
+    m2 = dot(m, m)
+    z = jnp.stack([jnp.zeros_like(m[0]), -m[2], m[1]])  # |m| z_M in body coordinates
+    c_z = jnp.einsum("i...,ij...,j...->...", z, C, z) / m2
+    return jnp.pi / (2.0 * jnp.sqrt(m2) * c_z)
 
