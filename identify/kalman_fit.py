@@ -31,10 +31,11 @@
    the tracking noise), the coordinates the drift leaves undetermined (prediction-error SE at the
    shooting estimate > ``WEAK_SE`` = 0.3, and always the translation block A and the ω_y row,
    :func:`_structurally_weak`) are put back at the shooting fit's *start model* (the data-driven start:
-   C22 = C33, A from sedimentation) and then fitted by the filter NLL itself
-   (:func:`_diffusion_block`: L-BFGS-B, forward-difference gradients batched in one filter call,
-   on ≤ 8 windows), C22 — never driven, m × B ⊥ m — is profiled the same way
-   (:func:`_profile_c22`), and the problem is re-based there (:func:`_diffusion_stage`).
+   C22 = C33, A from sedimentation); A and the other weak coordinates are then fitted by the
+   filter NLL itself (:func:`_diffusion_block`: L-BFGS-B, forward-difference gradients batched
+   in one filter call, on ≤ 8 windows), the ω_y row is held there and C22 — never driven,
+   m × B ⊥ m — set to C33 (:func:`_neutral_c22`), and the problem is re-based there
+   (:func:`_diffusion_stage`).
    Through the fluctuation–dissipation theorem these set the process noise Q = 2 k_B T M dt;
    left where the shooting iterations wandered (on abf A11 ×0.05–4, C22 ×50–100) the filter
    expected several times the angle variance it saw, followed the measurements, and the headline
@@ -319,33 +320,29 @@ def c22_positive_bound(M):
     return float(m4 @ np.linalg.solve(M[np.ix_(idx, idx)], m4))
 
 
-def _profile_c22(filt, M0, mu_ref, ell, ell_scale, d1, T1, n, bounds_factor=100.0):
-    """C22 by the filter NLL (bounded Brent on log C22, θ = 0), the rest of M held.
+def _omega_y_row(name):
+    """θ coordinates of the ω_y row of the Cholesky factor (``L_wy_*``)."""
+    return name.split("_")[1:2] == ["wy"]
 
-    Rotation about the magnet axis is never driven (the magnetic torque m × B is ⊥ m), so the
-    drift of a log carries no information on C22 and the shooting fit leaves it wherever the
-    Cholesky entries it does fit put it (on abf 60× the truth: its row holds the fitted ω_y–v
-    couplings).  The rotational *diffusion* about y_B ∝ k_B T C22 tilts the axis, which the
-    cameras see: under Brownian motion the filter NLL determines it.  A 60× C22 made the filter
-    expect 3.6× the measured angle variance and pushed C33 12 % off on the abf excite log."""
-    from scipy.optimize import minimize_scalar
 
-    c33 = float(M0[5, 5])
-    lo = max(c22_positive_bound(M0) * 1.0001, c33 / bounds_factor)
-    hi = max(c33 * bounds_factor, lo * 10.0)
+def _neutral_c22(M0):
+    """C22 := C33 (a helix's transverse isotropy), or just above the positive-definiteness bound
+    (:func:`c22_positive_bound`) where the ω_y row's couplings need more.
 
-    def with_c22(x):
-        M = np.array(M0, dtype=float)
-        M[C22_INDEX, C22_INDEX] = x
-        return M
-
-    def nll(lx):
-        base = _one(base_model(with_c22(math.exp(lx)), mu_ref, ell, ell_scale))
-        return float(np.asarray(filt(jnp.zeros((1, n)), d1, base, T1, jnp.zeros(1))[0])[0])
-
-    r = minimize_scalar(nll, bounds=(math.log(lo), math.log(hi)), method="bounded", options=dict(xatol=1e-2))
-    return with_c22(math.exp(float(r.x))), dict(C22_start=float(M0[C22_INDEX, C22_INDEX]), C22=math.exp(float(r.x)),
-                                                bounds=[lo, hi], evaluations=int(r.nfev))
+    Rotation about the magnet axis is never driven (m × B ⊥ m), so the drift carries no
+    information on C22.  Its diffusion ∝ k_B T C22 tilts the axis, and C22 was profiled by the
+    filter NLL until 2026-12-21; but the NLL used it to absorb axis scatter the model does not
+    explain: on the abf demo's log its optimum was 8.7× the truth (7.3× with the ω_y row held at
+    the start, where the bound allowed the truth), and the model.json carried C22 4.6× the
+    truth, which the tuner's Brownian plant then diffused with.  The neutral value gave the
+    same headline values on the micro swimmers of tests/swimmer_generator.py (seeds 1000–1002 of
+    ``benchmarks/identify_any.py --micro``: C11, C13, C33 within 0.6 points of the profiled fit's,
+    and seed 1002 converged, which it did not before) and better ones on the demo's log (C11
+    +1.3 %, C13 −0.2 %, C33 +1.6 % against +3.2, +1.5, +2.8 %), without the profile's calls."""
+    M = np.array(M0, dtype=float)
+    c22 = max(float(M[5, 5]), 1.01 * c22_positive_bound(M))
+    M[C22_INDEX, C22_INDEX] = c22
+    return M, dict(C22_start=float(M0[C22_INDEX, C22_INDEX]), C22=c22, rule="C22 = C33 (neutral)")
 
 
 DIFFUSION_MIN_RATIO = 0.1  # Brownian spread / tracking noise below which the diffusion carries no information
@@ -428,8 +425,8 @@ def _diffusion_stage(par, spec, kcfg, filt, th, H, d1, base1, T1):
     """Step 4 of the module docstring for one log (batch axis 1 on ``th``, ``d1``, ``base1``, ``T1``;
     ``H`` its prediction-error information at ``th``; θ = 0 is the start model): the coordinates
     with SE > ``WEAK_SE`` and those of :func:`_structurally_weak` reset to the start and fitted by
-    the filter NLL (:func:`_diffusion_block`),
-    then C22 (:func:`_profile_c22`).  Returns (θ, base) re-based there —
+    the filter NLL (:func:`_diffusion_block`; the ω_y row held at the start), then C22 = C33
+    (:func:`_neutral_c22`).  Returns (θ, base) re-based there —
     the mobility and tracked offset moved into the base, θ = 0 except the freed knowns — and a
     summary for the fit's quality record."""
     se = np.sqrt(np.clip(np.diag(np.linalg.pinv(0.5 * (H + H.T), rcond=1e-12)), 0.0, None))
@@ -438,16 +435,19 @@ def _diffusion_stage(par, spec, kcfg, filt, th, H, d1, base1, T1):
     # wandered (on abf A11 ×0.05–4, C22 ×50–100 through the PD bound of the wandering ω_y–v
     # couplings), and the filter's process noise Q ∝ M takes them at their word
     th = np.where(weak[None], 0.0, th)
+    # the ω_y row stays at the start (its neutral couplings: the lever arm's transfer, no
+    # more): fitted by the NLL it raised the positive-definiteness bound on C22 to 4× the truth
+    fitted = weak & ~np.array([_omega_y_row(nm) for nm in par.names])
     spec_d, d_d, T_d = _window_subset(spec, d1, T1, DIFFUSION_WINDOWS)
-    th, n_eval = _diffusion_block(_programs(par, spec_d, kcfg)[0], th, weak, d_d, base1, T_d, 0.0)
+    th, n_eval = _diffusion_block(_programs(par, spec_d, kcfg)[0], th, fitted, d_d, base1, T_d, 0.0)
     base = _entry(base1)
     mu_ref, ell_scale = float(base.reference_viscosity_Pa_s), float(base.ell_scale_m)
     M1 = np.asarray(mobility_from_theta(par, jnp.asarray(th[0]), base))
     ell = float(np.asarray(tracked_offset_m(par, jnp.asarray(th[0]), base)))
-    M1, c22_info = _profile_c22(filt, 0.5 * (M1 + M1.T), mu_ref, ell, ell_scale, d1, T1, par.n)
+    M1, c22_info = _neutral_c22(0.5 * (M1 + M1.T))
     keep = np.array([nm.startswith("log_") for nm in par.names])  # freed knowns: not part of the base
     return np.where(keep, th, 0.0), _one(base_model(M1, mu_ref, ell, ell_scale)), \
-        dict(coordinates=[par.names[i] for i in np.flatnonzero(weak)], filter_calls=n_eval, c22_profile=c22_info)
+        dict(coordinates=[par.names[i] for i in np.flatnonzero(weak)], filter_calls=n_eval, c22=c22_info)
 
 
 def _profile_temperature(filt, th, datas, base, T, bounds=(-3.0, 3.0), h=0.02):
