@@ -507,9 +507,9 @@ def angles_and_errors(par, theta, base, knowns, config, spec, logs, cov, ident, 
                                     directions=_leading_directions(cov, ident, COMPENSATION_DIRECTIONS))
         if comp["warning"]:
             warnings.append(comp["warning"])
-        names += ["delta_theta_i_rad", "delta_theta_d_rad"]
+        names += ["delta_theta_d_rad", "delta_theta_i_rad"]  # the order of comp["delta"] and of the core
         if comp["delta"] is not None:
-            vals["delta_theta_i_rad"], vals["delta_theta_d_rad"] = comp["delta"]
+            vals["delta_theta_d_rad"], vals["delta_theta_i_rad"] = comp["delta"]
             G = np.concatenate([G, comp["G"]])
         else:
             vals["delta_theta_i_rad"] = vals["delta_theta_d_rad"] = None

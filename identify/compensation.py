@@ -47,8 +47,9 @@ __all__ = ["compensation_angles", "steady_state_angles", "compensation_or_null",
 
 def steady_state_angles(mobility_ref, mu_ref, mu, moment, weight, freq_Hz, B0_T, axis_incl_rad,
                         *, dt_max_s=2e-3, settle_s=3.0, average_turns=None, integrator="qrk4"):
-    """(δθi, δθd) in rad of the steady state (jnp; differentiable in the mobility and in
-    ``axis_incl_rad``; ``freq_Hz`` is static — it sets the number of frames)."""
+    """(δθd, δθi) in rad of the steady state — the order of helixjax.heading and the control
+    law — (jnp; differentiable in the mobility and in ``axis_incl_rad``; ``freq_Hz`` is static —
+    it sets the number of frames)."""
     f = float(freq_Hz)
     turns = average_turns or max(2, int(round(2.0 * f)))
     period = 1.0 / (20.0 * f)  # 20 frames per turn
@@ -73,11 +74,11 @@ def steady_state_angles(mobility_ref, mu_ref, mu, moment, weight, freq_Hz, B0_T,
     tdx, tix = angles_from_axis(xbar)
     tdv, tiv = angles_from_axis(v)
     dd = tdx - tdv
-    return tix - tiv, jnp.arctan2(jnp.sin(dd), jnp.cos(dd))
+    return jnp.arctan2(jnp.sin(dd), jnp.cos(dd)), tix - tiv
 
 
 def compensation_angles(par, theta, base, knowns, freq_Hz, B0_T, *, dt_max_s=2e-3, settle_s=3.0, directions=None):
-    """(δθi, δθd, G = ∂(δθi, δθd)/∂θ (2, n_θ), θ_h, note) of the model θ at ``freq_Hz``.
+    """((δθd, δθi), G = ∂(δθd, δθi)/∂θ (2, n_θ), θ_h, note) of the model θ at ``freq_Hz``.
 
     G by central differences (h = 1e-5 in θ) of the steady state along the columns u_k of
     ``directions`` (n_θ, m) — orthonormal; default the identity — G ≈ Σ_k (∂δ/∂u_k) u_kᵀ.
@@ -122,9 +123,9 @@ def _steady_fn(par, freq_Hz, dt_max_s, settle_s):
 
         def one(t, th_axis, base, B0, mu, m, W):
             a, b, c = known_factors(par, t)
-            di, dd = steady_state_angles(mobility_from_theta(par, t, base), base.reference_viscosity_Pa_s, mu * a, m * b,
+            dd, di = steady_state_angles(mobility_from_theta(par, t, base), base.reference_viscosity_Pa_s, mu * a, m * b,
                                          W * c, freq_Hz, B0, th_axis, dt_max_s=dt_max_s, settle_s=settle_s)
-            return jnp.stack([di, dd])
+            return jnp.stack([dd, di])
 
         def many(pts, base, B0, mu, m, W):
             # the field axis is held at the hold inclination of the central model (point 0) for
@@ -160,7 +161,7 @@ def hold_limits(par, theta, base, knowns, B0_T):
 
 
 def compensation_or_null(par, theta, base, knowns, freq_Hz, B0_T, *, dt_max_s=2e-3, directions=None):
-    """Compensation angles where they exist: a dict with ``delta`` ((δθi, δθd) rad or None),
+    """Compensation angles where they exist: a dict with ``delta`` ((δθd, δθi) rad or None),
     ``G`` (2, n_θ) or None, ``warning`` (str or None), ``min_hold_frequency_Hz``,
     ``step_out_Hz``.
 
@@ -186,7 +187,7 @@ def compensation_or_null(par, theta, base, knowns, freq_Hz, B0_T, *, dt_max_s=2e
                                             directions=directions)
         if not (np.all(np.isfinite(d)) and np.all(np.abs(d) <= np.pi / 2)):
             out["warning"] = (f"altitude hold: the steady state at {freq_Hz:.3g} Hz gives compensation angles "
-                              f"{np.round(np.asarray(d), 3).tolist()} rad (not within ±π/2): null in model.json")
+                              f"(δθd, δθi) = {np.round(np.asarray(d), 3).tolist()} rad (not within ±π/2): null in model.json")
             return out
         out.update(delta=(float(d[0]), float(d[1])), G=np.asarray(G))
         if note:

@@ -370,7 +370,8 @@ def _structurally_weak(name):
     does not resolve).  Left at the shooting values they feed the process noise through the
     positive-definiteness bound on C22 (on the 60 s abf excite log A11 −97 % and C12 ×20 held C22
     at ≥ 47× the truth, and C33 came out +8.4 %, 2.8 SE; reset and fitted by the NLL: filter
-    NLL −377, C33 +2.1 %, 1.5 SE)."""
+    NLL −377, C33 +2.1 %, 1.5 SE).  The ω_y row is reset and then held there, not fitted
+    (:func:`_diffusion_stage`, :func:`_neutral_c22`)."""
     parts = name.split("_")[1:]
     return bool(parts) and (all(p.startswith("v") for p in parts) or parts[0] == "wy")
 

@@ -35,7 +35,7 @@ def _true_delta_theta_i(sw, f_Hz, B0_T):
     p = make_swimmer(M, (0.0, sw.magnetic_moment_A_m2, 0.0), reference_viscosity_Pa_s=sw.viscosity_Pa_s,
                      net_weight_N=sw.net_weight_N)
     th = float(hold_inclination_rad(p, f_Hz))
-    di, _ = jax.jit(lambda a: steady_state_angles(M, sw.viscosity_Pa_s, sw.viscosity_Pa_s, sw.magnetic_moment_A_m2,
+    _, di = jax.jit(lambda a: steady_state_angles(M, sw.viscosity_Pa_s, sw.viscosity_Pa_s, sw.magnetic_moment_A_m2,
                                                   sw.net_weight_N, f_Hz, B0_T, a, dt_max_s=2e-3))(th)
     return float(di)
 
