@@ -422,7 +422,7 @@ def _diffusion_block(filt, th, weak, d1, base, T1, ltf, *, h=1e-4, max_iter=12, 
     return out[None], count[0]
 
 
-def _diffusion_stage(par, spec, kcfg, filt, th, H, d1, base1, T1):
+def _diffusion_stage(par, spec, kcfg, th, H, d1, base1, T1):
     """Step 4 of the module docstring for one log (batch axis 1 on ``th``, ``d1``, ``base1``, ``T1``;
     ``H`` its prediction-error information at ``th``; θ = 0 is the start model): the coordinates
     with SE > ``WEAK_SE`` and those of :func:`_structurally_weak` reset to the start and fitted by
@@ -448,7 +448,8 @@ def _diffusion_stage(par, spec, kcfg, filt, th, H, d1, base1, T1):
     M1, c22_info = _neutral_c22(0.5 * (M1 + M1.T))
     keep = np.array([nm.startswith("log_") for nm in par.names])  # freed knowns: not part of the base
     return np.where(keep, th, 0.0), _one(base_model(M1, mu_ref, ell, ell_scale)), \
-        dict(coordinates=[par.names[i] for i in np.flatnonzero(weak)], filter_calls=n_eval, c22=c22_info)
+        dict(coordinates=[par.names[i] for i in np.flatnonzero(fitted)],
+             held_at_start=[par.names[i] for i in np.flatnonzero(weak & ~fitted)], filter_calls=n_eval, c22=c22_info)
 
 
 def _profile_temperature(filt, th, datas, base, T, bounds=(-3.0, 3.0), h=0.02):
@@ -481,7 +482,7 @@ def _kalman_core(par, spec, kcfg, th, datas, bases, T, ltf, *, diffusion, kw):
     infos = None
     if diffusion:
         H = np.asarray(normal(jnp.asarray(th), datas, bases, gains)[2])
-        out = [_diffusion_stage(par, spec, kcfg, filt, th[b:b + 1], H[b], _index(datas, b), _index(bases, b),
+        out = [_diffusion_stage(par, spec, kcfg, th[b:b + 1], H[b], _index(datas, b), _index(bases, b),
                                 T[b:b + 1]) for b in range(B)]
         th = np.concatenate([o[0] for o in out])
         bases = jax.tree_util.tree_map(lambda *a: jnp.concatenate(a), *[o[1] for o in out])

@@ -257,3 +257,22 @@ def test_disagreement_with_the_shooting_fit_is_warned_in_its_standard_errors():
     assert disagreement_warnings({"C11": 103.9, "C13": -5.0, "C33": 10.0}, shoot) == []
     shoot.quality["converged"] = False
     assert disagreement_warnings({"C11": 150.0}, shoot) == []
+
+
+def test_neutral_c22_is_c33_within_positive_definiteness():
+    """C22 (never driven: m × B ⊥ m) is set to C33, or just above the positive-definiteness
+    bound the ω_y row's couplings impose; the mobility stays SPD either way."""
+    from helixjax.identify.kalman_fit import _neutral_c22, c22_positive_bound
+
+    rng = np.random.default_rng(3)
+    X = rng.normal(size=(6, 6))
+    M = X @ X.T + 6 * np.eye(6)
+    out, info = _neutral_c22(M)
+    assert out[4, 4] == pytest.approx(M[5, 5]) and info["C22"] == pytest.approx(M[5, 5])
+    np.testing.assert_array_equal(np.delete(out.ravel(), 4 * 6 + 4), np.delete(M.ravel(), 4 * 6 + 4))
+    M2 = M.copy()
+    M2[4, :4] = M2[:4, 4] = 4.0 * np.sqrt(M[4, 4] * np.diag(M)[:4])  # couplings beyond C33's room
+    M2[4, 4] = 1e3 * M[5, 5]
+    out2, _ = _neutral_c22(M2)
+    assert out2[4, 4] == pytest.approx(1.01 * c22_positive_bound(M2)) and out2[4, 4] > M2[5, 5]
+    assert np.linalg.eigvalsh(out2).min() > 0 and np.linalg.eigvalsh(out).min() > 0
