@@ -30,10 +30,10 @@ from helixjax.heading import axis_from_disturbance, disturbance_direction, headi
 from helixjax.plant import PlantState
 from helixjax.rollout import RolloutConfig, rollout, zero_command
 from helixjax.rotations import axis_from_angles, body_axes
-from helixjax.swimmer import SwimmerParams, mobility_at
+from helixjax.swimmer import SwimmerParams
 
 from .law import LawParams, control_law
-from .synthesis import advance_phase, check_synthesis, frame_command, synthesis_field_fn
+from .synthesis import advance_phase, check_synthesis, frame_command, magnet_rotation, mobility_blocks, synthesis_field_fn
 from .actuation.coils import HelmholtzCoils, apply_limits, default_coils, field_and_rate, limited_field_fn
 from .actuation.sensing import SensorConfig, SensorState, draw_noise, init_sensor, measure
 
@@ -78,8 +78,8 @@ def centre_of_mobility_offset_m(model: SwimmerParams):
 
     The field's torque m × B has no component along the moment m: with m along y_B the spin
     torque T_x and the steering torque T_z (modulated at the spin frequency, eqs. 30–31) are all
-    the loop applies (a moment elsewhere in the y–z plane: n = x_B × m̂ for z_B and s = n × x_B
-    for y_B below).  The point P = O_G + ℓ x_B moves at v + ω × ℓ x_B; the steering torque gives it
+    the loop applies (a moment elsewhere in the y–z plane: the magnet frame's z_M = x_B × m̂ for
+    z_B and y_M = m̂ for y_B below, synthesis.magnet_rotation).  The point P = O_G + ℓ x_B moves at v + ω × ℓ x_B; the steering torque gives it
     the sideways velocity (D_yz + ℓ C_zz) T_z along y_B (eq. 3 about P: D_P = D − [ℓ x_B]× C), which
     vanishes at ℓ = −D_yz/C_zz.  About that point steering turns the swimmer without sweeping it
     sideways, which is what the kinematic model (eq. 9: velocity along x_d) assumes.  For a
@@ -90,13 +90,10 @@ def centre_of_mobility_offset_m(model: SwimmerParams):
     steering the least-squares point of both pairs left the sinusoid at 27× the Brownian floor,
     against 4.6× with this one; docs/derivations.md, "Which point is controlled").
     """
-    M = mobility_at(model)
-    D, C = M[:3, 3:], M[3:, 3:]
-    x_B = jnp.array([1.0, 0.0, 0.0], M.dtype)
-    n = jnp.cross(x_B, model.moment_body_A_m2)
-    n = n / jnp.linalg.norm(n)  # steering-torque axis (z_B for m ∥ y_B)
-    s = jnp.cross(n, x_B)  # the sideways direction it sweeps (y_B)
-    return -(s @ (D @ n)) / (s @ jnp.cross(C @ n, x_B))
+    _, D, C = mobility_blocks(model)
+    Q, _ = magnet_rotation(model)
+    y, z = Q[:, 1], Q[:, 2]  # sideways direction y_M = z_M × x_B and the steering-torque axis z_M
+    return -(y @ D @ z) / (z @ C @ z)  # ((C z_M) × x_B)·y_M = z_Mᵀ C z_M
 
 
 def chosen_point_offset_m(fp: FollowParams):

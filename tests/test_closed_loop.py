@@ -92,8 +92,6 @@ def test_steering_point_is_not_swept_sideways_and_ignores_the_undriven_entries()
     side of the centre of mobility) through the plant's eq. 3; and ℓ does not depend on C_yy and
     D_zy, which the field never drives (an identified model can hold them anywhere: the abf
     demo's came out C_yy 4.6× the truth, D_zy of the wrong sign)."""
-    import sys
-    sys.path.insert(0, __file__.rsplit("/", 1)[0])
     import swimmer_generator as G
     from helixjax.plant import PlantState, twist_body
     from helixjax.swimmer import make_swimmer

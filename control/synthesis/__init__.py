@@ -21,7 +21,8 @@ rollout); :func:`model_field_at` also accepts commands with one trailing batch a
 """
 from . import common, interface, model, paper
 from .common import (
-    COS_MIN, SynthesisState, TWO_PI, advance_phase, init_synthesis, mobility_blocks, normalize, safe_norm,
+    COS_MIN, SynthesisState, TWO_PI, advance_phase, init_synthesis, magnet_rotation, mobility_blocks, normalize,
+    safe_norm,
     smooth_sign,
 )
 from .interface import SYNTHESES, check_synthesis, frame_command, rate_controller, synthesis_field_fn
@@ -34,7 +35,7 @@ from .paper import paper_field, paper_gain_T_s_per_rad, paper_parallel_field
 __all__ = [
     "common", "interface", "model", "paper", "COS_MIN", "ModelFieldCommand", "SYNTHESES", "SynthesisState",
     "TWO_PI", "advance_phase", "axial_mobility", "check_synthesis", "frame_command", "init_synthesis",
-    "lag_angle_rad", "mobility_blocks", "model_field", "model_field_and_rate", "model_field_at",
+    "lag_angle_rad", "magnet_rotation", "mobility_blocks", "model_field", "model_field_and_rate", "model_field_at",
     "model_field_components", "model_field_components_and_rate", "model_field_table", "normalize",
     "paper_field", "paper_gain_T_s_per_rad", "paper_parallel_field", "rate_controller", "safe_norm",
     "smooth_sign", "synchronous_quat", "synthesis_field_fn",

@@ -15,7 +15,7 @@ from helixjax.rotations import dot
 from helixjax.swimmer import SwimmerParams, mobility_at
 
 __all__ = ["SynthesisState", "init_synthesis", "advance_phase", "smooth_sign", "normalize", "safe_norm",
-           "mobility_blocks", "TWO_PI", "COS_MIN"]
+           "mobility_blocks", "magnet_rotation", "TWO_PI", "COS_MIN"]
 
 TWO_PI = 2.0 * jnp.pi
 COS_MIN = 0.1  # clamp of cos θi in the heading-roll term tan θi (|θi| ≤ 84°)
@@ -59,3 +59,15 @@ def mobility_blocks(params: SwimmerParams):
     swimmer's viscosity (eq. 3)."""
     M = mobility_at(params)
     return M[:3, :3], M[:3, 3:], M[3:, 3:]
+
+
+def magnet_rotation(params: SwimmerParams):
+    """(Q, |m|): Q (3, 3) has as columns the magnet-frame axes (x_B, m̂, z_M = x_B × m̂) in body
+    coordinates (the moment ⊥ x_B), |m| in A·m².  The field's torque m × B lies in the x_B–z_M
+    plane: z_M is the steering-torque axis, m̂ the direction it never drives."""
+    m = jnp.asarray(params.moment_body_A_m2)
+    mabs = jnp.sqrt(dot(m, m))
+    cb, sb = m[1] / mabs, m[2] / mabs
+    one, zero = jnp.ones_like(cb), jnp.zeros_like(cb)
+    Q = jnp.stack([jnp.stack([one, zero, zero]), jnp.stack([zero, cb, sb]), jnp.stack([zero, -sb, cb])], axis=1)
+    return Q, mabs

@@ -69,7 +69,7 @@ from helixjax.fields import rotation_basis
 from helixjax.rotations import cross, dot, matrix_to_quat
 from helixjax.swimmer import SwimmerParams
 
-from .common import COS_MIN, TWO_PI, mobility_blocks, normalize
+from .common import COS_MIN, TWO_PI, magnet_rotation, mobility_blocks, normalize
 
 __all__ = ["ModelFieldCommand", "axial_mobility", "lag_angle_rad", "model_field", "model_field_at",
            "model_field_and_rate", "model_field_components", "model_field_components_and_rate",
@@ -108,16 +108,6 @@ def _mv(A, v):
     return jnp.sum(A * v[None, :], axis=1)
 
 
-def _magnet_rotation(params: SwimmerParams):
-    """Q (3, 3): columns = magnet-frame axes (x_B, m̂, x_B × m̂) in body coordinates, and |m|."""
-    m = jnp.asarray(params.moment_body_A_m2)
-    mabs = jnp.sqrt(dot(m, m))
-    cb, sb = m[1] / mabs, m[2] / mabs
-    one, zero = jnp.ones_like(cb), jnp.zeros_like(cb)
-    Q = jnp.stack([jnp.stack([one, zero, zero]), jnp.stack([zero, cb, sb]), jnp.stack([zero, -sb, cb])], axis=1)
-    return Q, mabs
-
-
 def axial_mobility(C_magnet):
     """C∥ = 1/‖C_xz⁻¹ e_x‖ of the torque plane (x, z of the magnet frame), 1/(N·m·s)."""
     c11, c13, c31, c33 = C_magnet[0, 0], C_magnet[0, 2], C_magnet[2, 0], C_magnet[2, 2]
@@ -127,7 +117,7 @@ def axial_mobility(C_magnet):
 
 def lag_angle_rad(params: SwimmerParams, freq_Hz, B0_T):
     """Steady lag α of the magnet behind the field: sin α = 2πf / (C∥ |m| B0) (clipped < 1)."""
-    Q, mabs = _magnet_rotation(params)
+    Q, mabs = magnet_rotation(params)
     _, _, C = mobility_blocks(params)
     r = TWO_PI * freq_Hz / (axial_mobility(Q.T @ C @ Q) * mabs * B0_T)
     return jnp.arcsin(jnp.clip(r, -0.999, 0.999))
@@ -321,7 +311,7 @@ def model_field(params: SwimmerParams, x_B, freq_Hz, B0_T, Omega_y_rad_s, Omega_
     dtype = x.dtype
     f = jnp.asarray(freq_Hz, dtype=dtype)
     B0 = jnp.asarray(B0_T, dtype=dtype) + 0.0 * f
-    Q, mabs = _magnet_rotation(params)
+    Q, mabs = magnet_rotation(params)
     _, D, C = mobility_blocks(params)
     Cm = _mm(_mm(Q.T, C), Q)
     DTm = _mm(_mm(Q.T, D.T), Q)
@@ -395,6 +385,6 @@ def synchronous_quat(params: SwimmerParams, x_B, phase_rad, freq_Hz, B0_T):
     x = normalize(jnp.asarray(x_B, dtype=jnp.result_type(float)))
     alpha = lag_angle_rad(params, freq_Hz, B0_T)
     RM, _, _ = _magnet_frame(x, phase_rad - alpha)
-    Q, _ = _magnet_rotation(params)
+    Q, _ = magnet_rotation(params)
     return matrix_to_quat(RM @ Q.T)  # body axes in world = R_M Qᵀ
 

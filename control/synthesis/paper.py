@@ -29,7 +29,7 @@ from helixjax.fields import RotatingField, rotation_basis
 from helixjax.rotations import cross, dot
 from helixjax.swimmer import SwimmerParams
 
-from .common import TWO_PI, mobility_blocks, normalize, safe_norm
+from .common import TWO_PI, magnet_rotation, mobility_blocks, normalize, safe_norm
 
 __all__ = ["paper_parallel_field", "paper_field", "paper_gain_T_s_per_rad"]
 
@@ -77,9 +77,8 @@ def paper_gain_T_s_per_rad(params: SwimmerParams):
     about the moment), so the steering mobility is C's z_M entry; C_yy, which the field never
     drives and an identified model may hold far from the truth, does not enter."""
     _, _, C = mobility_blocks(params)
-    m = jnp.asarray(params.moment_body_A_m2)
-    m2 = dot(m, m)
-    z = jnp.stack([jnp.zeros_like(m[0]), -m[2], m[1]])  # |m| z_M in body coordinates
-    c_z = jnp.einsum("i...,ij...,j...->...", z, C, z) / m2
-    return jnp.pi / (2.0 * jnp.sqrt(m2) * c_z)
+    Q, mabs = magnet_rotation(params)
+    z = Q[:, 2]  # z_M in body coordinates
+    c_z = jnp.einsum("i...,ij...,j...->...", z, C, z)
+    return jnp.pi / (2.0 * mabs * c_z)
 
