@@ -3,8 +3,9 @@ tune-gradient cost (issue: the closed loop at the plant's speed).
 
 * throughput: simulated swimmer-seconds per wall second of the closed loop (shm, straight
   line, tracked point on the path, 25 Hz camera, default settings of ``helixjax follow``:
-  ``CLOSED_LOOP_DT_SCALE`` × the preset's step, float64), model-based and paper synthesis,
-  compile excluded (the second call of the compiled program);
+  ``CLOSED_LOOP_DT_SCALE`` × the preset's step, the float type of ``--dtype auto``: float32
+  for the model synthesis, float64 for the paper's; the model's float64 run beside it),
+  model-based and paper synthesis, compile excluded (the second call of the compiled program);
 * ``reference_deviation_m``: max over swimmers of |final position − that of the old
   reference settings (20 × 2 ms, float64, the same noise draws)|;
 * ``controller_step_us``: one jitted controller step for one swimmer (model synthesis; the
@@ -45,10 +46,12 @@ def main():
     ap.add_argument("--skip-gradient", action="store_true")
     args = ap.parse_args()
     import jax
+    import jax.numpy as jnp
 
     jax.config.update("jax_enable_x64", True)
 
     from helixjax import presets
+    from helixjax.floats import cast_floats
     from helixjax.control import scenarios as S
     from helixjax.control.closed_loop import FollowConfig, follow_rollout, init_follow_state, make_follow_controller
     from helixjax.control.on_path import on_path_setup
@@ -87,26 +90,33 @@ def main():
     k = jax.random.PRNGKey(1)
     for syn in ("model", "paper"):
         finals = {}
-        for label, substeps in (("default", sub), ("reference", 20)):
+        auto = S.closed_loop_dtype("auto", syn, params.mobility_ref)  # `helixjax follow`'s default float type
+        out[f"dtype_default_{syn}"] = auto
+        runs = [("default", sub, auto)] + ([("default_float64", sub, "float64")] if auto != "float64" else [])
+        for label, substeps, dtype in runs + [("reference", 20, "float64")]:
             rcfg = RolloutConfig(dt_s=1.0 / (S.FRAME_RATE_HZ * substeps), substeps=substeps, n_frames=frames)
-            run = jax.jit(lambda s, k, rcfg=rcfg: follow_rollout(params, s, fp, steer, rcfg, FollowConfig(syn), key=k).position_m[-1])
-            P, comp, el = _timed(run, st, k)
-            finals[label] = np.asarray(P)
+            P_, st_, fp_, steer_ = cast_floats((params, st, fp, steer), jnp.dtype(dtype))
+            run = jax.jit(lambda s, k, rcfg=rcfg, P_=P_, fp_=fp_, steer_=steer_: follow_rollout(
+                P_, s, fp_, steer_, rcfg, FollowConfig(syn), key=k).position_m[-1])
+            P, comp, el = _timed(run, st_, k)
+            finals[label] = np.asarray(P, dtype=np.float64)
             if label == "default":
                 out[f"closed_loop_swimmer_seconds_per_s_{syn}"] = n * args.seconds / el
                 out[f"compile_s_follow_{syn}"] = comp
                 out["substeps_default"] = substeps
             else:
-                out[f"reference_swimmer_seconds_per_s_{syn}"] = n * args.seconds / el
-            print(f"closed loop ({syn}, {label}: {substeps} substeps) batch {n}: {el:.2f} s for {args.seconds} s → "
+                out[f"{label}_swimmer_seconds_per_s_{syn}"] = n * args.seconds / el
+            print(f"closed loop ({syn}, {label}: {substeps} substeps, {dtype}) batch {n}: {el:.2f} s for {args.seconds} s → "
                   f"{n * args.seconds / el:.3g} swimmer-s/s (compile ≈ {comp:.1f} s)", flush=True)
-        devs = np.linalg.norm(finals["default"] - finals["reference"], axis=0)
-        dev = float(np.max(devs))
-        out[f"reference_deviation_m_{syn}"] = dev
-        out[f"reference_deviation_median_m_{syn}"] = float(np.median(devs))
-        out[f"reference_within_1um_fraction_{syn}"] = float(np.mean(devs <= 1e-6))
-        print(f"  final-position deviation from 20 × 2 ms: max {dev:.3g} m, median {np.median(devs):.3g} m, "
-              f"{np.mean(devs <= 1e-6):.1%} of swimmers within 1 µm", flush=True)
+        for label, _, dtype in runs:
+            devs = np.linalg.norm(finals[label] - finals["reference"], axis=0)
+            dev = float(np.max(devs))
+            tag = syn if label == "default" else f"{syn}_float64"
+            out[f"reference_deviation_m_{tag}"] = dev
+            out[f"reference_deviation_median_m_{tag}"] = float(np.median(devs))
+            out[f"reference_within_1um_fraction_{tag}"] = float(np.mean(devs <= 1e-6))
+            print(f"  {label} ({dtype}): final-position deviation from 20 × 2 ms float64: max {dev:.3g} m, median "
+                  f"{np.median(devs):.3g} m, {np.mean(devs <= 1e-6):.1%} of swimmers within 1 µm", flush=True)
     out["reference_deviation_m"] = max(out["reference_deviation_m_model"], out["reference_deviation_m_paper"])
     out["compile_s_follow"] = out["compile_s_follow_model"]
 

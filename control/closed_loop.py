@@ -121,6 +121,11 @@ ADAPT_GATE_M = 0.4e-3  # steadiness: |d̄_fast − d̄_slow| scale of the gate (
 ADAPT_FAR_M = 3e-3  # no update farther than this from the path (m)
 ADAPT_FAST_S, ADAPT_SLOW_S = 0.5, 2.0  # low-pass times of the distances (s)
 ADAPT_WARMUP_S = 2.0  # no update in the first seconds (s)
+# Newton steps of the loop's projection after its coarse scan (paths.project's default is 8): on
+# the paper's paths and steering splines (shm), 4000 points up to 10 mm off the path, 2–4 steps give
+# the 8-step arc length to 1e-16 m except on the raw sinusoid beyond its tube of curvature (0.08 %
+# of those points, where the closest point is not unique); the loop starts from last frame's s
+PROJECTION_NEWTON_STEPS = 4
 LEVER_FILTER_S = 3.0  # time constant of the steady-attitude correction of the steering point (s)
 
 
@@ -169,7 +174,7 @@ def make_follow_controller(path, config: FollowConfig, frame_period_s: float, co
             x_B = x_now / jnp.linalg.norm(x_now)
         # the steering point p_c = O_G + ℓ x_B, offset by the steady-attitude correction (below)
         p_ref = p_meas + fp.reference_offset_m * x_B + fs.lever_shift_world_m
-        s = paths.project(path, p_ref, fs.s_m)
+        s = paths.project(path, p_ref, fs.s_m, n_newton=PROJECTION_NEWTON_STEPS)
         frame = paths.frame_at(path, s)
         # ``path`` is the steering path r_c, built assuming the steady axis A(x_F; δ) (the
         # δ-tilted tangent, helixjax.steering_path).  The swimmer's actual steady axis differs
@@ -208,7 +213,7 @@ def make_follow_controller(path, config: FollowConfig, frame_period_s: float, co
         d_fast = jnp.where(first, d, fs.d_fast_m + a_fast * (d - fs.d_fast_m))
         d_slow = jnp.where(first, d, fs.d_slow_m + a_slow * (d - fs.d_slow_m))
         steady = 1.0 / (1.0 + ((d_fast - d_slow) / (ADAPT_GATE_M * sL)) ** 4) / (1.0 + (d / (ADAPT_FAR_M * sL)) ** 4)
-        gate = steady * meas.valid * (fs.frames * Tf >= ADAPT_WARMUP_S * sT)
+        gate = steady * meas.valid * (fs.frames * jnp.asarray(Tf, steady.dtype) >= ADAPT_WARMUP_S * sT)
         step = fp.adapt_rate_per_m_s * Tf * d * gate
         corr = jnp.clip(corr - step, -DELTA_CORRECTION_MAX_RAD, DELTA_CORRECTION_MAX_RAD)
         raw = fp.lever_m * (x_B - axis_from_disturbance(frame.x_F, fp.law.delta_theta_d_rad, fp.law.delta_theta_i_rad))
@@ -287,7 +292,7 @@ def follow_piece(params: SwimmerParams, carry, path, rollout_config: RolloutConf
 def _initial_s(path, p):
     """Global closest point for the start: a coarse scan over the whole path, then refine."""
     L = paths.length_m(path)
-    ss = jnp.linspace(0.0, L, 257)
+    ss = jnp.linspace(0.0, L, 257, dtype=jnp.result_type(L, p))
     pts = jax.vmap(lambda s: paths.frame_at(path, s).point)(ss)
     i = jnp.argmin(jnp.sum((pts - p[None]) ** 2, axis=1))
     return paths.project(path, p, ss[i])

@@ -52,6 +52,7 @@ from helixjax.compile_options import fast_compile_options
 from helixjax.error_kinematics import errors_from_pose
 from helixjax.fields import field_at
 from helixjax.figures import plot_trajectories
+from helixjax.floats import cast_floats
 from helixjax.rollout import rollout, RolloutConfig, Trajectory
 from helixjax.rotations import body_axes
 from helixjax.scale import brownian_floor_m, swimmer_scale
@@ -70,8 +71,8 @@ from .on_path import describe_point, on_path_setup
 from .open_loop import open_loop_program
 from .synthesis import check_synthesis
 from .scenarios import (
-    CLOSED_LOOP_DT_SCALE, default_follow_params, default_gains, default_predict_latency, initial_states,
-    make_path
+    CLOSED_LOOP_DT_SCALE, closed_loop_dtype, default_follow_params, default_gains, default_predict_latency,
+    initial_states, make_path
 )
 from .actuation.coils import default_coils, limited_field_fn
 from .actuation.sensing import SensorConfig
@@ -83,7 +84,7 @@ def run_follow(path_name="line", preset="shm", plant="magnetic", open_loop=False
                synthesis="model", model_file=None, gains_file=None, duration_s=None, freq_Hz=None,
                plant_overrides=None, progress=True, write=True, plant_params_fn=None, on_path="tracked",
                start_offset_m=None, start_heading_rad=None, sensing="gaussian", cameras=None, camera_rate_Hz=None,
-               predict_latency=None):
+               predict_latency=None, dtype="auto"):
     """Run the follow job; returns ``(summary, arrays)`` (see module docstring).
 
     ``plant_params_fn``: optional ``SwimmerParams -> SwimmerParams`` applied to the simulated
@@ -100,6 +101,9 @@ def run_follow(path_name="line", preset="shm", plant="magnetic", open_loop=False
     ``predict_latency``: the fraction of the camera latency over which the measured pose is carried
     forward by the last command before steering (:class:`.closed_loop.FollowConfig`); default
     :func:`.scenarios.default_predict_latency` of the swimmer (0.5 for abf, 0 for the paper's).
+    ``dtype``: the closed loop's float type, "float32", "float64" or "auto"
+    (:func:`.scenarios.closed_loop_dtype`: float32 for the model synthesis where it stays within
+    1 µm of the float64 reference, else float64); the errors and the summary are float64.
     """
     require_float64("run_follow")
     check_synthesis(synthesis, "--synthesis")
@@ -112,6 +116,8 @@ def run_follow(path_name="line", preset="shm", plant="magnetic", open_loop=False
     if batch < 1:
         raise ValueError(f"--batch must be ≥ 1; got {batch}")
     true_params, info = presets.preset(preset, **(plant_overrides or {}))
+    loop_dtype = closed_loop_dtype(dtype, synthesis, true_params.mobility_ref, brownian=bool(info.brownian),
+                                   sensing=sensing)
     fr = float(info.camera_rate_Hz if camera_rate_Hz is None else camera_rate_Hz)
     if not (math.isfinite(fr) and fr > 0):
         raise ValueError(f"--camera-rate-Hz must be > 0; got {camera_rate_Hz!r}")
@@ -192,19 +198,19 @@ def run_follow(path_name="line", preset="shm", plant="magnetic", open_loop=False
             sensor = SensorConfig(model=sensing, camera_rate_Hz=fr).scaled(sc.length)
             fcfg = FollowConfig(synthesis=synthesis, sensor=sensor, predict_latency=float(predict_latency))
             traj = _closed_loop(params_b, state0, fp, steer, cfg, fcfg, key, progress=progress,
-                                desc=f"follow {path_name} ({batch} swimmers)")
+                                desc=f"follow {path_name} ({batch} swimmers)", dtype=loop_dtype)
         jax.block_until_ready(traj)
-        P = np.asarray(traj.position_m)
-        Qt = np.asarray(traj.quat)
+        P = np.asarray(traj.position_m, dtype=np.float64)
+        Qt = np.asarray(traj.quat, dtype=np.float64)
         t = np.asarray(traj.t_s)
-        X = np.asarray(axes_of_quats(traj.quat))  # x_B (T, 3, N)
+        X = np.asarray(axes_of_quats(jnp.asarray(Qt)))  # x_B (T, 3, N)
         log = traj.log
         if log is not None:
             # the true and the measured poses in one call (one compiled program): the measured
             # (frames 1..T) behind the true start, which only seeds the first projection
             N = P.shape[-1]
-            Pm = np.concatenate([P[:1], np.asarray(log["measured_position_m"])], axis=0)
-            Xm = np.concatenate([X[:1], np.asarray(log["measured_axis"])], axis=0)
+            Pm = np.concatenate([P[:1], np.asarray(log["measured_position_m"], dtype=np.float64)], axis=0)
+            Xm = np.concatenate([X[:1], np.asarray(log["measured_axis"], dtype=np.float64)], axis=0)
             q = chosen_point_errors(path, on, np.concatenate([P, Pm], -1), np.concatenate([X, Xm], -1), dd, di)
             qtrue, qmeas = q[..., :N], q[1:, :, N:]
         else:
@@ -218,6 +224,7 @@ def run_follow(path_name="line", preset="shm", plant="magnetic", open_loop=False
                "lam_T_s_per_rad": float(fp.lam_T_s_per_rad), "model": model_file or f"preset {preset} (true)",
                "sensing": sensing if sensing == "gaussian" else f"camera ({cameras})",
                "predict_latency": None if open_loop or plant == "kinematic" else float(predict_latency),
+               "dtype": None if open_loop or plant == "kinematic" else loop_dtype,
                "on_path": {"point": on_path, "description": describe_point(on), "offset_from_O_G_m": o,
                            "steering_point_offset_from_O_G_m": on.steering_offset_m, "lever_m": on.steering.lever_m,
                            "note": "the Table 2 measures below are those of this point on the reference path; "
@@ -260,11 +267,13 @@ _JIT_CACHE = {}
 FRAMES_PER_PIECE = 50  # the closed loop runs in pieces of 2 s (25 Hz): one compiled piece for any duration
 
 
-def _closed_loop(params, state0, fp, path, cfg, fcfg, key, progress=False, desc="follow"):
+def _closed_loop(params, state0, fp, path, cfg, fcfg, key, progress=False, desc="follow", dtype="float64"):
     """The closed loop of ``cfg.n_frames`` frames as a chain of compiled pieces of
     ``FRAMES_PER_PIECE`` frames (:func:`.closed_loop.follow_piece`): the same frames as one
     :func:`.closed_loop.follow_rollout` (same noise draws), one compile for every run length and
-    path of the same kind, and a progress bar over the simulated frames."""
+    path of the same kind, and a progress bar over the simulated frames.  ``dtype``: the float
+    type the loop runs in (the plant, the path, the parameters and the start cast to it)."""
+    params, state0, fp, path = cast_floats((params, state0, fp, path), jnp.dtype(dtype))
     if "piece" not in _JIT_CACHE:
         # the classic fusion emitters: the closed loop compiled 7-37 % faster, run time within the
         # VM's drift (benchmarks/README.md, "Compile options")

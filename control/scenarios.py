@@ -27,7 +27,7 @@ from .law import Gains, make_gains
 from .open_loop import nominal_velocity
 from .synthesis import paper_gain_T_s_per_rad
 
-__all__ = ["PAPER_PATHS", "FRAME_RATE_HZ", "CLOSED_LOOP_DT_SCALE", "make_path", "initial_states", "default_gains",
+__all__ = ["PAPER_PATHS", "FRAME_RATE_HZ", "CLOSED_LOOP_DT_SCALE", "LOOP_DTYPES", "closed_loop_dtype", "make_path", "initial_states", "default_gains",
            "default_follow_params", "default_predict_latency", "default_gain_length_factor", "start_poses"]
 
 PAPER_PATHS = ("line", "helix", "sinusoid")
@@ -37,6 +37,41 @@ FRAME_RATE_HZ = 25.0
 # 1 µm of 20 × 2 ms (shm, line, batch 16, same noise draws, float64): 5 × 8 ms deviates by
 # 1.2e-8 m (model synthesis) and 1.9e-7 m (paper); 2 × 20 ms by 6.4e-7 m and 1.6e-5 m
 CLOSED_LOOP_DT_SCALE = 4.0
+
+# float type of the closed loop, by the same criterion (benchmarks/controller.py, batch 2048, shm,
+# line, 20 s, 5 × 8 ms, same noise draws, against 20 × 2 ms in float64; 2-core CPU):
+#   model synthesis  float32: max 1.4e-7 m, every swimmer within 1 µm, 1.43× the float64 speed
+#                    float64: max 4.2e-8 m
+#   paper synthesis  float32: max 4.5e-4 m, 56 % within 1 µm (2.7× faster)
+#                    float64: max 1.8e-4 m, 99.2 % within 1 µm
+# The paper's sign switching of eq. 31 makes its trajectories depend on round-off (a sign change
+# one frame earlier or later); float32 moves the median swimmer by ~1 µm, so it stays float64.
+# Float32 also needs the SI magnitudes to fit: a micro swimmer's C is ~1e21 1/(N·m·s) and the
+# 2 × 2 solve of the model synthesis forms c11·c33 (> 3.4e38, float32's largest), so Brownian
+# (micro) swimmers and mobilities beyond MOBILITY_MAX_FLOAT32 stay float64, as does the camera
+# sensing model (not measured in float32).
+LOOP_DTYPES = ("auto", "float32", "float64")
+MOBILITY_MAX_FLOAT32 = 1e15  # largest |mobility entry| (SI) run in float32: its square stays ≪ 3.4e38
+
+
+def closed_loop_dtype(dtype: str, synthesis: str, mobility_ref, *, brownian=False, sensing="gaussian") -> str:
+    """The closed loop's float type: ``dtype`` ("float32"/"float64") as given, or for "auto" the
+    type meeting the accuracy criterion above — float32 for the model synthesis of a swimmer
+    whose mobility fits float32's range (no Brownian motion, Gaussian sensing), else float64.
+    A float32 request the swimmer's magnitudes cannot hold is a ValueError naming ``--dtype``."""
+    if dtype not in LOOP_DTYPES:
+        raise ValueError(f"--dtype must be one of {LOOP_DTYPES}; got {dtype!r}")
+    fits = float(np.max(np.abs(np.asarray(mobility_ref)))) <= MOBILITY_MAX_FLOAT32
+    if dtype == "float32" and not fits:
+        raise ValueError(f"--dtype float32: this swimmer's mobility entries reach "
+                         f"{float(np.max(np.abs(np.asarray(mobility_ref)))):.3g} (SI), beyond float32's range in the "
+                         f"model synthesis's products (limit {MOBILITY_MAX_FLOAT32:g}); use --dtype float64")
+    if dtype == "float32" and sensing != "gaussian":
+        raise ValueError("--dtype float32 runs with the Gaussian sensing model only (the camera model is float64); "
+                         "use --dtype float64 or auto with --sensing camera")
+    if dtype != "auto":
+        return dtype
+    return "float32" if (synthesis == "model" and fits and not brownian and sensing == "gaussian") else "float64"
 
 SLOW_CAMERA_TIME_SCALE = 0.5  # σ_T below which the paper's camera rate is slow for the swimmer
 # Defaults where the camera is slow in the swimmer's own time (σ_T < SLOW_CAMERA_TIME_SCALE),

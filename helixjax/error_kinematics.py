@@ -44,6 +44,7 @@ import jax.numpy as jnp
 
 from . import heading
 from .rotations import dot
+from .floats import tiny as guard
 
 __all__ = [
     "ErrorState",
@@ -71,13 +72,13 @@ class ErrorState(NamedTuple):
 
 def _safe_atan2(y, x):
     """atan2 with a finite gradient at (0, 0) (value 0 there)."""
-    tiny = (x * x + y * y) < 1e-300
+    tiny = (x * x + y * y) < guard(x)
     return jnp.where(tiny, 0.0, jnp.arctan2(jnp.where(tiny, 0.0, y), jnp.where(tiny, 1.0, x)))
 
 
 def _safe_hypot(a, b):
     n2 = a * a + b * b
-    tiny = n2 < 1e-300
+    tiny = n2 < guard(n2)
     return jnp.where(tiny, 0.0, jnp.sqrt(jnp.where(tiny, 1.0, n2)))
 
 

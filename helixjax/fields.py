@@ -20,6 +20,7 @@ import jax
 import jax.numpy as jnp
 
 from .rotations import cross, dot
+from .floats import as_float
 
 __all__ = [
     "RotatingField",
@@ -153,7 +154,7 @@ def field_and_rate_at(program, t_s):
         phase = program.phase0_rad + 2.0 * jnp.pi * program.freq_Hz * t_s
         return _compose_rate(phase, 2.0 * jnp.pi * program.freq_Hz, program.amplitude_T, program.axis,
                              program.parallel_T)
-    t = jnp.asarray(t_s, dtype=jnp.result_type(float))
+    t = as_float(t_s)
     return jax.jvp(lambda tt: field_at(program, tt), (t,), (jnp.ones_like(t),))
 
 
@@ -163,7 +164,7 @@ def field_table_and_rate_at(program, ts_s):
     A :class:`RotatingField` in closed form with its basis (e1, e2, n) computed once and only
     cos φ, sin φ per node (the frame table of :func:`helixjax.rollout.rollout`); other
     programs: :func:`field_and_rate_at` mapped over the times."""
-    ts = jnp.asarray(ts_s, dtype=jnp.result_type(float))
+    ts = as_float(ts_s)
     if not isinstance(program, RotatingField):
         B, dB = jax.vmap(lambda t: field_and_rate_at(program, t))(ts)
         return tuple(B[:, i] for i in range(3)), tuple(dB[:, i] for i in range(3))

@@ -62,6 +62,7 @@ import jax.numpy as jnp
 from .checks import scalar
 
 from . import spline as _sp
+from .floats import as_float
 
 __all__ = [
     "Path", "PathFrame", "line", "helix", "inclined_sinusoid", "spline",
@@ -142,7 +143,7 @@ def _unit(name, x):
 
 
 def _arr(x):
-    return jnp.asarray(x, dtype=jnp.result_type(float))
+    return as_float(x)
 
 
 def _horizontal_left_np(d):
@@ -324,14 +325,16 @@ def _helix_geom(p, s):
     return point, x, y, z, c, tau, jnp.zeros_like(c)
 
 
-def _point(path, s):
-    """r(s) only (cheap; used by the projection scan)."""
+def _point(path, s, seed=False):
+    """r(s) only (cheap).  ``seed``: for the tabulated kinds, u(s) from the table's Hermite
+    interpolant without its Newton refinement (the projection's coarse scan, which only picks
+    a seed: ~10× cheaper per point on a spline)."""
     p = path.params
     if path.kind == "line":
         return p["start"] + s * p["direction"]
     if path.kind == "helix":
         return _helix_geom(p, s)[0]
-    u = _sp.u_of_s(path.kind, path.cells, s, p)
+    u = (_sp.u_of_s_seed if seed else _sp.u_of_s)(path.kind, path.cells, s, p)
     return _sp.curve_point(path.kind, p, u)
 
 
@@ -365,7 +368,7 @@ def _geom(path, s):
 
 def frame_at(path, s_m):
     """:class:`PathFrame` at arc length ``s_m`` (scalar, metres)."""
-    s = jnp.asarray(s_m, dtype=jnp.result_type(float))
+    s = as_float(s_m)
     (point, x, y, z, c, tau, wy), (_, _, _, _, dc, dtau, dwy) = jax.jvp(
         lambda s_: _geom(path, s_), (s,), (jnp.ones_like(s),))
     return PathFrame(point, x, y, z, c, tau, wy, dc, dtau, dwy)
@@ -376,7 +379,7 @@ def frames_along(path, s_m):
     """:class:`PathFrame` at each arc length of ``s_m`` (K,) (leaves (K, ...)) as one compiled
     program: for setup and analysis code outside a jit, where mapping :func:`frame_at`
     op by op compiles each of its ~100 primitives separately (seconds per new path)."""
-    return jax.vmap(lambda s_: frame_at(path, s_))(jnp.asarray(s_m, dtype=jnp.result_type(float)))
+    return jax.vmap(lambda s_: frame_at(path, s_))(as_float(s_m))
 
 
 def length_m(path):

@@ -31,6 +31,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 from jax import lax
+from .floats import as_float, float_dtype
 
 __all__ = ["project", "residual_m"]
 
@@ -53,8 +54,8 @@ def _newton_step(path, p, s, max_step):
 
 def residual_m(path, p_m, s_m):
     """Orthogonality residual (p − r(s))·x_F(s) in metres."""
-    p = jnp.asarray(p_m, dtype=jnp.result_type(float))
-    s = jnp.asarray(s_m, dtype=jnp.result_type(float))
+    p = as_float(p_m)
+    s = as_float(s_m)
     return _g_and_slope(path, p, s)[0]
 
 
@@ -71,7 +72,7 @@ def project(path, p_m, s_prev_m, *, window_m=None, n_scan=33, n_newton=8):
         raise ValueError(f"n_scan must be >= 2, got {n_scan}")
     if n_newton < 0:
         raise ValueError(f"n_newton must be >= 0, got {n_newton}")
-    dt = jnp.result_type(float)
+    dt = float_dtype(p_m, s_prev_m)
     p = jnp.asarray(p_m, dtype=dt)
     s_prev = jnp.asarray(s_prev_m, dtype=dt)
     L = length_m(path)
@@ -90,7 +91,7 @@ def project(path, p_m, s_prev_m, *, window_m=None, n_scan=33, n_newton=8):
     path_ng = jax.tree_util.tree_map(lax.stop_gradient, path)
     lo_ng, hi_ng, sp_ng = (lax.stop_gradient(v) for v in (lo, hi, spacing))
     grid = lo_ng + sp_ng * jnp.arange(n_scan, dtype=dt)
-    pts = jax.vmap(lambda s_: _point(path_ng, s_))(grid)
+    pts = jax.vmap(lambda s_: _point(path_ng, s_, seed=True))(grid)
     d2 = jnp.sum((pts - p_ng) ** 2, axis=-1)
     s = grid[jnp.argmin(d2)]
 

@@ -192,6 +192,7 @@ def rollout(
     # a run-time array of ones (not foldable by XLA): dividing the stage rates by it makes
     # XLA materialise them once instead of recomputing them inside every consumer
     one = 1.0 + 0.0 * state0.position_m[0]
+    fdtype = state0.position_m.dtype  # the loop's float type (times too): that of the state
     pk = plant_kernel(params, M, one)
     nb = len(batch)
 
@@ -227,7 +228,7 @@ def rollout(
         # the field planned for the frame: it depends on the command and on time only, so it
         # is evaluated at every node of every substep in one batched call, outside the serial
         # substep loop (the same values as evaluating it inside the steps)
-        ts = t_start + (dt / m) * jnp.arange(m * n_sub + max(node_idx) + 1)
+        ts = t_start + (dt / m) * jnp.arange(m * n_sub + max(node_idx) + 1, dtype=fdtype)
         table, flog = field_table(cmd, ts)
         shape = state.position_m.shape[1:]
 
@@ -246,7 +247,7 @@ def rollout(
 
     def frame(carry, k_index):
         state, c, cmd = carry
-        t = t0_s + k_index * config.frame_period_s  # k_index: the frame's index in the whole run
+        t = jnp.asarray(t0_s + k_index * config.frame_period_s, fdtype)  # k_index: the frame's index in the whole run
         k_frame = jax.random.fold_in(key, k_index)
         k_ctrl, k_plant = jax.random.split(k_frame)
         log = None

@@ -43,7 +43,7 @@ __all__ = [
     "arc_table",
     "sinusoid_tables",
     "spline_tables",
-    "curve_point",
+    "curve_point", "u_of_s_seed",
     "curve_derivs",
     "curve_speed",
     "u_of_s",
@@ -270,7 +270,11 @@ def curve_speed(kind, params, u):
     return _speed(kind, params, u)
 
 
-def _solve_u(kind, cells_per_seg, s, params):
+def _hermite_u(s, params):
+    """(u, j, s0, u0): the cubic Hermite interpolant of u(s) in table cell j (slopes du/ds = 1/v
+    at the nodes; linear beyond the ends), before any Newton step: its point r(u) is within
+    9.5e-9 m of the refined one on the paper's sinusoid and 4e-15 m on the steering splines of
+    the paper's paths (shm)."""
     s_tab, u_tab, v_tab = params["s_tab"], params["u_tab"], params["v_tab"]
     j = _lookup(s_tab, s)
     s0, s1 = s_tab[j], s_tab[j + 1]
@@ -278,15 +282,25 @@ def _solve_u(kind, cells_per_seg, s, params):
     v0, v1 = v_tab[j], v_tab[j + 1]
     ds = s1 - s0
     t = jnp.clip((s - s0) / ds, 0.0, 1.0)
-    # cubic Hermite of u(s) with slopes du/ds = 1/v at the nodes
     h00 = (1 + 2 * t) * (1 - t) ** 2
     h10 = t * (1 - t) ** 2
     h01 = t * t * (3 - 2 * t)
     h11 = t * t * (t - 1)
     u_h = h00 * u0 + h10 * ds / v0 + h01 * u1 + h11 * ds / v1
     u = jnp.where(s < s0, u0 + (s - s0) / v0, jnp.where(s > s1, u1 + (s - s1) / v1, u_h))
-    gx = jnp.asarray(_GL_X)
-    gw = jnp.asarray(_GL_W)
+    return u, j, s0, u0
+
+
+def u_of_s_seed(kind, cells_per_seg, s, params):
+    """u(s) from the table's Hermite interpolant alone (no Newton refinement): for the
+    projection's coarse scan, which only picks the seed of its Newton iterations."""
+    return _hermite_u(s, params)[0]
+
+
+def _solve_u(kind, cells_per_seg, s, params):
+    u, j, s0, u0 = _hermite_u(s, params)
+    gx = jnp.asarray(_GL_X, u.dtype)  # the nodes in the path's float type
+    gw = jnp.asarray(_GL_W, u.dtype)
     if kind == "spline":
         seg = j // cells_per_seg
         knots = params["knots"]

@@ -181,10 +181,15 @@ def lever_arm_m(M):
 
 
 def lever_arm_x_m(M):
-    """r_x (m), O_G ahead (+) of the centre of mobility along the axis, from the antisymmetric
-    D23/D32 pair: D23 − D32 = r_x (c33 + c22) for D_G = D_c − [r]× C; c22 is never excited, so
-    c22 = c33 (a helix's transverse isotropy) is used: r_x = (D23 − D32)/(2 c33)."""
-    return (M[1, 5] - M[2, 4]) / (2.0 * M[5, 5])
+    """r_x (m), O_G ahead (+) of the centre of mobility along the axis, from D23 alone:
+    D_G = D_c − [r]× C gives D23 = (D_c)23 + r_x c33, and (D_c)23 = 0 for a transversely
+    isotropic swimmer (a helix), so r_x = D23 / c33 — minus the steering point ℓ = −D_yz/C_zz
+    of the loop (control/closed_loop.py).  D23 and c33 are driven by the field's steering
+    torque (T_z → sideways velocity, rate); the antisymmetric pair's D32 would need a torque
+    along the moment, which m × B never makes (it is seen through the weight alone), so the
+    former (D23 − D32)/(2 c33) carried D32's scatter (abf demo: 2.5 ± 5.2 µm against the
+    truth's 6.3; D23/c33: 5.7)."""
+    return M[1, 5] / M[5, 5]
 
 
 PHYSICAL_NAMES = ("C11", "C13", "C33", "C12", "C23", "C22", "D11", "D22", "D33", "D23", "D32", "D12", "D13", "D21",

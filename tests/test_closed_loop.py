@@ -12,12 +12,16 @@ from helixjax.control import follow as F
 from helixjax.control.law import Gains
 from helixjax.control import scenarios as S
 from helixjax.control.closed_loop import FollowConfig, follow_rollout
+from helixjax.floats import cast_floats
 from helixjax.rollout import RolloutConfig
 
 
 # The convergence-and-follow check of the three paths on the magnetic plant (5 mm and 30° off,
 # steady RMS ≤ 0.2 mm, the path travelled) is tests/test_on_path.py::
 # test_tracked_point_on_the_reference_default_gains, judged there from the output files.
+
+
+_FOLLOW_JIT = jax.jit(follow_rollout, static_argnames=("rollout_config", "config"))
 
 
 def _gradient_plant(p):
@@ -72,8 +76,7 @@ def test_follow_in_pieces_is_one_rollout():
     st = S.initial_states(path, 2, np.random.default_rng(0), delta_theta_i_rad=float(fp.law.delta_theta_i_rad))
     cfg = RolloutConfig(dt_s=0.008, substeps=5, n_frames=F.FRAMES_PER_PIECE + 7)
     fcfg, key = FollowConfig("model"), jax.random.PRNGKey(3)
-    ref = jax.jit(follow_rollout, static_argnames=("rollout_config", "config"))(
-        params, st, fp, path, rollout_config=cfg, config=fcfg, key=key)
+    ref = _FOLLOW_JIT(params, st, fp, path, rollout_config=cfg, config=fcfg, key=key)
     got = F._closed_loop(params, st, fp, path, cfg, fcfg, key)
     np.testing.assert_array_equal(got.t_s, ref.t_s)
     np.testing.assert_allclose(got.position_m, ref.position_m, rtol=0, atol=1e-12)  # m (round-off: ~1e-17)
@@ -83,6 +86,52 @@ def test_follow_in_pieces_is_one_rollout():
         a, b = np.asarray(ref.log[k], dtype=float), np.asarray(got.log[k], dtype=float)
         assert a.shape == b.shape, k
         np.testing.assert_allclose(b, a, rtol=1e-9, atol=1e-12, err_msg=k)
+
+
+def test_float32_loop_stays_within_1um_of_float64():
+    """The closed loop in the float type of its inputs (helixjax.floats): the model synthesis in
+    float32 (what `helixjax follow --dtype auto` runs for shm) stays float32 end to end (a
+    float64 leak into the plant's substep carry is a TypeError) and ends within 1 µm of the same
+    run in float64 — same start, same noise draws (drawn in the default type, cast) — on the
+    helix, whose steering spline, projection and frame exercise the tabulated path code."""
+    params, info = presets.preset("shm")
+    path = S.make_path("helix")
+    fp = S.default_follow_params(params, info)
+    # the program of test_follow_in_pieces_is_one_rollout (its float64 compile is shared)
+    st = S.initial_states(path, 2, np.random.default_rng(0), delta_theta_i_rad=float(fp.law.delta_theta_i_rad))
+    cfg = RolloutConfig(dt_s=0.008, substeps=5, n_frames=F.FRAMES_PER_PIECE + 7)
+    out = {}
+    for dt in (jnp.float64, jnp.float32):
+        P, fpd, std, pathd = cast_floats((params, fp, st, path), dt)
+        traj = _FOLLOW_JIT(P, std, fpd, pathd, rollout_config=cfg, config=FollowConfig("model"), key=jax.random.PRNGKey(3))
+        assert traj.position_m.dtype == dt and traj.quat.dtype == dt
+        out[dt] = np.asarray(traj.position_m, dtype=np.float64)
+    assert np.all(np.isfinite(out[jnp.float32]))
+    moved = np.linalg.norm(out[jnp.float64][-1] - out[jnp.float64][0], axis=0)
+    assert np.all(moved > 1e-3)  # the swimmers travelled (≈ 2.3 s of swimming)
+    dev = np.linalg.norm(out[jnp.float32][-1] - out[jnp.float64][-1], axis=0)
+    assert np.max(dev) <= 1e-6, dev
+
+
+def test_closed_loop_dtype_rule():
+    """`--dtype auto`: float32 for the model synthesis of a swimmer whose SI magnitudes fit it
+    (shm), float64 for the paper synthesis (round-off decides its sign switches), Brownian
+    micro swimmers (C ~ 1e21: c11·c33 overflows float32) and camera sensing; a float32 request
+    a swimmer cannot hold is an error naming --dtype."""
+    shm, _ = presets.preset("shm")
+    abf, _ = presets.preset("abf")
+    assert S.closed_loop_dtype("auto", "model", shm.mobility_ref) == "float32"
+    assert S.closed_loop_dtype("auto", "paper", shm.mobility_ref) == "float64"
+    assert S.closed_loop_dtype("auto", "model", shm.mobility_ref, sensing="camera") == "float64"
+    assert S.closed_loop_dtype("auto", "model", abf.mobility_ref, brownian=True) == "float64"
+    assert S.closed_loop_dtype("float64", "model", shm.mobility_ref) == "float64"
+    assert S.closed_loop_dtype("float32", "paper", shm.mobility_ref) == "float32"
+    with pytest.raises(ValueError, match="--dtype float32"):
+        S.closed_loop_dtype("float32", "model", abf.mobility_ref)
+    with pytest.raises(ValueError, match="--dtype float32 runs with the Gaussian sensing"):
+        S.closed_loop_dtype("float32", "model", shm.mobility_ref, sensing="camera")
+    with pytest.raises(ValueError, match="--dtype must be one of"):
+        S.closed_loop_dtype("half", "model", shm.mobility_ref)
 
 
 def test_steering_point_is_not_swept_sideways_and_ignores_the_undriven_entries():

@@ -16,8 +16,10 @@ import jax.numpy as jnp
 
 import swimmer_generator as G
 from helixjax.cli import main
+from helixjax.control.closed_loop import centre_of_mobility_offset_m
 from helixjax.logs import write_log
-from helixjax.identify import FitConfig, fit_logs
+from helixjax.swimmer import make_swimmer
+from helixjax.identify import FitConfig
 from helixjax.identify.initial import initial_models, transfer
 from helixjax.identify.parametrization import (base_model, lever_arm_x_m, make_parametrization, mobility_from_theta,
                                               mobility_values)
@@ -29,7 +31,6 @@ def _true_delta_theta_i(sw, f_Hz, B0_T):
     """δθi of the true swimmer at f (steady state of the core plant, axis at its hold inclination)."""
     from helixjax.identify.compensation import steady_state_angles
     from helixjax.presets import hold_inclination_rad
-    from helixjax.swimmer import make_swimmer
 
     M = jnp.asarray(sw.mobility)
     p = make_swimmer(M, (0.0, sw.magnetic_moment_A_m2, 0.0), reference_viscosity_Pa_s=sw.viscosity_Pa_s,
@@ -45,7 +46,6 @@ def _true_delta_theta_i(sw, f_Hz, B0_T):
 def test_generator_agrees_with_core_plant():
     """The independent solve_ivp log equals the core rollout of the same swimmer to < 1 µm (same physics)."""
     from helixjax.identify import simulate_log
-    from helixjax.swimmer import make_swimmer
 
     sw = G.random_swimmer(np.random.default_rng(7))
     prog = G.design_for(sw, 3.0, 1)
@@ -103,9 +103,12 @@ def test_transfer_and_lever_arm():
     MG = transfer(Mc, np.array([r, 0.0, 0.0]))
     S = np.array([[0, 0, 0], [0, 0, -r], [0, r, 0]])
     np.testing.assert_allclose(MG[:3, 3:], Mc[:3, 3:] - S @ Mc[3:, 3:], rtol=1e-10, atol=1e-10 * np.abs(MG[:3, 3:]).max())
-    # the lever arm, with c22 taken = c33 (c22 is never excited), to the transverse anisotropy of C
-    aniso = abs(Mc[4, 4] - Mc[5, 5]) / Mc[5, 5]
-    assert abs(lever_arm_x_m(MG) - r - lever_arm_x_m(Mc)) <= (aniso + 1e-6) * r
+    # the lever arm D23/c33 moves with the reference point exactly (D23 → D23 + r c33), whatever
+    # the transverse anisotropy of C (the former (D23 − D32)/(2 c33) only to c22/c33 − 1)
+    assert abs(lever_arm_x_m(MG) - r - lever_arm_x_m(Mc)) <= 1e-9 * r
+    # and it is the loop's steering point with the sign flipped (magnet along y_B)
+    p = make_swimmer(MG, [0.0, sw.magnetic_moment_A_m2, 0.0], reference_viscosity_Pa_s=sw.viscosity_Pa_s)
+    assert float(centre_of_mobility_offset_m(p)) == pytest.approx(-lever_arm_x_m(MG), rel=1e-12)
     # and the generator's own lever arm (centre of mobility found independently)
     sw2 = G.random_swimmer(np.random.default_rng(6))
     assert abs(mobility_values(sw2.mobility)["lever_arm_m"] - sw2.lever_arm_m) < 0.1 * abs(sw2.lever_arm_m) + 1e-4
@@ -186,7 +189,6 @@ def test_too_heavy_to_hold_altitude_writes_null_angles(three, tmp_path):
     # the reader and the controller's model reader accept it
     from helixjax.control.io import params_from_model_file
     from helixjax.model_file import read_model
-    from helixjax.swimmer import make_swimmer
 
     m = read_model(out)
     assert m.delta_theta_i_rad is None
@@ -280,7 +282,6 @@ def test_same_log_twice_warns_and_failed_fit_is_written(small_log, tmp_path, cap
     assert any("did not converge" in w and "position residuals" in w for w in obj["fit"]["warnings"])
     assert (tmp_path / "m_fit.png").is_file()
     # no start converged, so every distinct data-driven start was tried (duplicates once) and the best is named
-    from helixjax.identify import FitConfig
     from helixjax.identify.api import starts_for
     from helixjax.logs import read_log
 

@@ -11,6 +11,7 @@ from scipy.integrate import quad  # noqa: E402
 
 from helixjax import paths  # noqa: E402
 from helixjax import projection  # noqa: E402
+from helixjax.control.closed_loop import PROJECTION_NEWTON_STEPS  # noqa: E402
 
 # One compiled function per (transform, path shape, batch bucket), shared by all tests:
 # every spline below has 6 waypoints, every sinusoid the same table size, and batches are
@@ -24,6 +25,11 @@ def _frame_sum(path, s):
 _COMPILED = {
     "frames": jax.jit(jax.vmap(paths.frame_at, in_axes=(None, 0))),
     "projects": jax.jit(jax.vmap(paths.project, in_axes=(None, 0, 0))),
+    # the closed loop's projection: fewer Newton steps after the seed scan (control/closed_loop.py)
+    "projects_loop": jax.jit(jax.vmap(lambda path, p, s: paths.project(path, p, s, n_newton=PROJECTION_NEWTON_STEPS),
+                                      in_axes=(None, 0, 0))),
+    "seed_points": jax.jit(jax.vmap(lambda path, s: (paths._point(path, s, seed=True), paths._point(path, s)),
+                                    in_axes=(None, 0))),
     "residuals": jax.jit(jax.vmap(projection.residual_m, in_axes=(None, 0, 0))),
     "velocities": jax.jit(jax.vmap(jax.jacfwd(lambda path, s: paths.frame_at(path, s).point, argnums=1),
                                    in_axes=(None, 0))),
@@ -48,6 +54,8 @@ def _padded(name):
 
 frames_j = _padded("frames")
 projects_j = _padded("projects")
+projects_loop_j = _padded("projects_loop")
+seed_points_j = _padded("seed_points")
 residuals_j = _padded("residuals")
 velocities_j = _padded("velocities")
 grad_frames_j = _padded("grad_frames")
@@ -351,25 +359,45 @@ def test_jit_equals_eager_and_vmap_equals_loop():
 
 
 # ------------------------------------------------------------------ projection
-@pytest.mark.parametrize("kind", KINDS)
-def test_projection_residual_and_recovery(kind):
-    path = PATHS[kind]
+def _points_in_tube(path, n, seed, tube_fraction):
+    """(s0, points, s_prev): ``n`` points off the path at arc lengths s0, at distances up to
+    ``tube_fraction`` of the tube radius 1/c (so s0 is their closest point), and previous arc
+    lengths anywhere within ± half the projection window."""
     L = float(paths.length_m(path))
-    rng = np.random.default_rng(7)
-    n = 40
+    rng = np.random.default_rng(seed)
     s0 = jnp.asarray(rng.uniform(0.05, 0.95, n) * L)
     fr = frames_j(path, s0)
     kmax = float(jnp.max(jnp.hypot(fr.curvature_per_m, fr.omega_y_per_m))) + 1.0
-    r = 0.6 / kmax * rng.uniform(0, 1, n)  # inside the tube of radius 1/c
+    r = tube_fraction / kmax * rng.uniform(0, 1, n)
     ang = rng.uniform(0, 2 * np.pi, n)
-    off = (np.cos(ang) * r)[:, None] * fr.y_F + (np.sin(ang) * r)[:, None] * fr.z_F
-    pts = fr.point + off
-    w = float(path.params["window"])
-    s_prev = s0 + jnp.asarray(rng.uniform(-0.5, 0.5, n) * w)
+    pts = fr.point + (np.cos(ang) * r)[:, None] * fr.y_F + (np.sin(ang) * r)[:, None] * fr.z_F
+    s_prev = s0 + jnp.asarray(rng.uniform(-0.5, 0.5, n) * float(path.params["window"]))
+    return s0, pts, s_prev
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_projection_residual_and_recovery(kind):
+    path = PATHS[kind]
+    s0, pts, s_prev = _points_in_tube(path, 40, 7, 0.6)
     s = projects_j(path, pts, s_prev)
     res = residuals_j(path, pts, s)
     assert float(jnp.max(jnp.abs(res))) <= 1e-9
     np.testing.assert_allclose(s, s0, atol=1e-9)  # p − r(s0) ⟂ x_F ⇒ s0 is the closest point
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_loop_projection_equals_the_full_one_inside_the_tube(kind):
+    """The closed loop projects with PROJECTION_NEWTON_STEPS Newton steps after a coarse scan
+    whose points take u(s) from the table's Hermite interpolant alone: inside the tube of
+    curvature (where the closest point is unique) it recovers s like the 8-step default, to
+    1e-12 m, from anywhere in the window; the seed points lie within 1e-8 m of the refined ones."""
+    path = PATHS[kind]
+    s0, pts, s_prev = _points_in_tube(path, 48, 17, 0.8)
+    s_full, s_loop = projects_j(path, pts, s_prev), projects_loop_j(path, pts, s_prev)
+    np.testing.assert_allclose(s_loop, s_full, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(s_loop, s0, rtol=0, atol=1e-9)
+    seed, refined = seed_points_j(path, s0)
+    assert float(jnp.max(jnp.linalg.norm(seed - refined, axis=1))) <= 1e-8
 
 
 def test_projection_helix_stays_on_current_turn():

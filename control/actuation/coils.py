@@ -42,6 +42,7 @@ import jax.numpy as jnp
 
 from helixjax import kernels as kc
 from helixjax.fields import FieldTable, RotatingField, field_and_rate_at, field_at, rotation_basis
+from helixjax.floats import as_float, float_dtype
 
 __all__ = [
     "HelmholtzCoils",
@@ -181,7 +182,7 @@ def field_and_rate(field_fn: Callable, command, t_s):
     own = getattr(field_fn, "and_rate", None)
     if own is not None:
         return own(command, t_s)
-    t = jnp.asarray(t_s, dtype=jnp.result_type(float))
+    t = as_float(t_s)
     return jax.jvp(lambda tt: field_fn(command, tt), (t,), (jnp.ones_like(t),))
 
 
@@ -189,11 +190,13 @@ def limit_components(coils: HelmholtzCoils, B_world_T, dB_dt_T_s, *, smooth=Fals
     """:func:`apply_limits` in component form: ``B_world_T``, ``dB_dt_T_s`` are 3-tuples of
     equal-shape arrays (helixjax.kernels).  Returns ``(B_applied, CoilLog)`` with the applied
     field a 3-tuple and the log's currents and voltages 3-tuples."""
-    k, R, L = coils.coil_constant_T_per_A, coils.resistance_ohm, coils.inductance_H
+    dt = float_dtype(*B_world_T, *dB_dt_T_s)  # the coil data in the field's float type
+    k, R, L, I_max, U_max = (jnp.asarray(a, dt) for a in (coils.coil_constant_T_per_A, coils.resistance_ohm,
+                                                          coils.inductance_H, coils.current_limit_A, coils.voltage_limit_V))
     I = tuple(B_world_T[i] / k[i] for i in range(3))
     U = tuple(R[i] * I[i] + L[i] * (dB_dt_T_s[i] / k[i]) for i in range(3))
-    ratios = [jnp.abs(I[i]) / coils.current_limit_A[i] for i in range(3)]
-    ratios += [jnp.abs(U[i]) / coils.voltage_limit_V[i] for i in range(3)]
+    ratios = [jnp.abs(I[i]) / I_max[i] for i in range(3)]
+    ratios += [jnp.abs(U[i]) / U_max[i] for i in range(3)]
     r_max = ratios[0]
     for r in ratios[1:]:
         r_max = jnp.maximum(r_max, r)

@@ -27,6 +27,7 @@ import numpy as np
 import jax.numpy as jnp
 
 from helixjax.presets import f_step_out_Hz, min_hold_frequency_Hz
+from helixjax.floats import as_float
 
 __all__ = [
     "FrequencyLimits",
@@ -195,7 +196,7 @@ def _raw_frequency(profile, t):
 
 def frequency_at(profile, t_s):
     """f(t) (Hz), clipped to [limits.f_min_Hz, limits.f_max_Hz]; elementwise over ``t_s``."""
-    t = jnp.asarray(t_s, dtype=jnp.result_type(float))
+    t = as_float(t_s)
     return jnp.clip(_raw_frequency(profile, t), profile.limits.f_min_Hz, profile.limits.f_max_Hz)
 
 

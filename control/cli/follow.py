@@ -7,7 +7,7 @@ import json
 import sys
 
 from ..follow import __doc__ as FOLLOW_DOC
-from ..scenarios import PAPER_PATHS
+from ..scenarios import LOOP_DTYPES, PAPER_PATHS
 
 __all__ = ["register"]
 
@@ -50,6 +50,11 @@ def register(sub) -> None:
                         "the last command over this fraction of the latency; 0 = the paper's loop (default: 0.5 "
                         "for a swimmer whose camera is > 2× slower than the paper's in its own time, e.g. abf — "
                         "whose default gain length is then 0.8× the scaled paper's, 4 µm; else 0)")
+    p.add_argument("--dtype", choices=LOOP_DTYPES, default="auto",
+                   help="float type of the closed loop: auto (default) runs the model synthesis in float32, "
+                        "which stays within 1 µm of the float64 reference and is ~1.4× faster, and the paper "
+                        "synthesis, Brownian (micro) swimmers and camera sensing in float64; the errors and the "
+                        "summary are float64 either way")
     p.add_argument("--out", default="out/follow", help="output folder")
     p.set_defaults(func=_main)
 
@@ -69,7 +74,7 @@ def _main(args) -> int:
                       args.synthesis, args.model, args.gains, args.duration_s, args.freq_Hz, on_path=args.on_path,
                       start_offset_m=args.start_offset_m, start_heading_rad=args.start_heading_rad,
                       sensing=args.sensing, cameras=args.cameras, camera_rate_Hz=args.camera_rate_Hz,
-                      predict_latency=args.predict_latency)
+                      predict_latency=args.predict_latency, dtype=args.dtype)
     keys = [k for k in s if k.startswith("rms_") or k.startswith("measured_rms_d")] + [
         "swimmers_in_steady_part", "converged_fraction", "nan_swimmers", "wall_s"] + [
         k for k in ("brownian_floor_m", "rms_distance_over_brownian_floor") if k in s]

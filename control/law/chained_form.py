@@ -55,6 +55,7 @@ import jax.numpy as jnp
 
 from helixjax import paths
 from helixjax.error_kinematics import ErrorState, error_rates, steering_map
+from helixjax.floats import as_float, tiny
 
 __all__ = [
     "ChainedState",
@@ -97,7 +98,7 @@ class ChainedForm(NamedTuple):
 
 
 def _f(x):
-    return jnp.asarray(x, dtype=jnp.result_type(float))
+    return as_float(x)
 
 
 def _q_vec(q):
@@ -177,8 +178,8 @@ def chained_form(
     z3 = cie * sde / sd1 + tau * gz
     z5 = sie / sd1 - tau * gy
     # tangent quantities, written with cos θ kept away from 0 (the law clips θ to ±θ_out)
-    inv_cde = 1.0 / jnp.where(cde == 0.0, 1e-300, cde)
-    inv_cie = 1.0 / jnp.where(cie == 0.0, 1e-300, cie)
+    inv_cde = 1.0 / jnp.where(cde == 0.0, tiny(cde), cde)
+    inv_cie = 1.0 / jnp.where(cie == 0.0, tiny(cie), cie)
     tde, tie = sde * inv_cde, sie * inv_cie
     kap = -dc * gy + dwy * gz
     J3 = (kap * tde + dtau * gz, -c * tde, D * inv_cde * inv_cde, wy * tde + tau)

@@ -47,6 +47,7 @@ from helixjax import heading, paths
 from helixjax.checks import scalar
 from helixjax.error_kinematics import ErrorState, disturbance_direction_from_errors, error_rates
 from .chained_form import chained_form
+from helixjax.floats import float_dtype, tiny
 
 __all__ = ["LawParams", "LawOutput", "make_gains", "control_law", "steering_command",
            "simulate_kinematic", "KinematicRun"]
@@ -188,8 +189,8 @@ def _wrap(a):
 
 
 def _solve2(G, r, reg):
-    """(GᵀG + λ I)⁻¹ Gᵀ r, λ = reg ‖G‖²_F + 1e-300 (closed-form 2×2)."""
-    lam = reg * jnp.sum(G * G) + 1e-300
+    """(GᵀG + λ I)⁻¹ Gᵀ r, λ = reg ‖G‖²_F + tiny (1e-300 in float64; closed-form 2×2)."""
+    lam = reg * jnp.sum(G * G) + tiny(G)
     a00 = G[0, 0] * G[0, 0] + G[1, 0] * G[1, 0] + lam
     a11 = G[0, 1] * G[0, 1] + G[1, 1] * G[1, 1] + lam
     a01 = G[0, 0] * G[0, 1] + G[1, 0] * G[1, 1]
@@ -236,7 +237,7 @@ def control_law(
     ``params``, their rates as arguments (the paper takes them as 0).  ``smooth``
     (static) selects the differentiable variant.  See the module docstring.
     """
-    f = jnp.result_type(float)
+    f = float_dtype(*q)
     qv = jnp.stack([jnp.asarray(x, dtype=f) for x in q])
     s, d_y, th_d, d_z, th_i = qv[0], qv[1], _wrap(qv[2]), qv[3], _wrap(qv[4])
     frame = paths.frame_at(path, s)
@@ -263,7 +264,7 @@ def control_law(
 
     # blend with the fallback outside the domain
     span = p.theta_out_rad - p.theta_in_rad
-    rcond = jnp.abs(G[0, 0] * G[1, 1] - G[0, 1] * G[1, 0]) / (0.5 * jnp.sum(G * G) + 1e-300)
+    rcond = jnp.abs(G[0, 0] * G[1, 1] - G[0, 1] * G[1, 0]) / (0.5 * jnp.sum(G * G) + tiny(G))
     w = (_smoothstep((p.theta_out_rad - jnp.abs(th_d)) / span)
          * _smoothstep((p.theta_out_rad - jnp.abs(th_i)) / span)
          * _smoothstep((D - p.denom_min) / (p.denom_in - p.denom_min))
@@ -292,10 +293,10 @@ def _climb_bound(p: LawParams, q: ErrorState, frame, Omega_y, v_m_s, smooth):
     x_d = disturbance_direction_from_errors(frame, q)
     x_B = heading.axis_from_disturbance(x_d, p.delta_theta_d_rad, p.delta_theta_i_rad)
     theta_i = jnp.arcsin(jnp.clip(x_B[2], -1.0, 1.0))
-    rate = p.climb_gain_per_m * jnp.sqrt(v_m_s * v_m_s + 1e-300)
+    rate = p.climb_gain_per_m * jnp.sqrt(v_m_s * v_m_s + tiny(theta_i))
     lo = -rate * (p.max_inclination_rad - theta_i)
     if smooth:
-        return lo + _softplus(Omega_y - lo, 1.0 / (0.01 * rate + 1e-300))
+        return lo + _softplus(Omega_y - lo, 1.0 / (0.01 * rate + tiny(rate)))
     return jnp.maximum(Omega_y, lo)
 
 

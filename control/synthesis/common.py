@@ -13,6 +13,7 @@ import jax.numpy as jnp
 
 from helixjax.rotations import dot
 from helixjax.swimmer import SwimmerParams, mobility_at
+from helixjax.floats import as_float, tiny
 
 __all__ = ["SynthesisState", "init_synthesis", "advance_phase", "smooth_sign", "normalize", "safe_norm",
            "mobility_blocks", "magnet_rotation", "TWO_PI", "COS_MIN"]
@@ -28,7 +29,7 @@ class SynthesisState(NamedTuple):
 
 
 def init_synthesis(phase_rad=0.0) -> SynthesisState:
-    return SynthesisState(jnp.asarray(phase_rad, dtype=jnp.result_type(float)))
+    return SynthesisState(as_float(phase_rad))
 
 
 def advance_phase(phase_rad, freq_Hz, dt_s):
@@ -50,7 +51,7 @@ def normalize(v):
 def safe_norm(v):
     """|v|, 0 with a zero gradient at v = 0."""
     n2 = dot(v, v)
-    ok = n2 > 1e-200
+    ok = n2 > tiny(n2, 1e-200)
     return jnp.where(ok, jnp.sqrt(jnp.where(ok, n2, 1.0)), 0.0)
 
 

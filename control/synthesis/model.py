@@ -70,6 +70,7 @@ from helixjax.rotations import cross, dot, matrix_to_quat
 from helixjax.swimmer import SwimmerParams
 
 from .common import COS_MIN, TWO_PI, magnet_rotation, mobility_blocks, normalize
+from helixjax.floats import as_float
 
 __all__ = ["ModelFieldCommand", "axial_mobility", "lag_angle_rad", "model_field", "model_field_at",
            "model_field_and_rate", "model_field_components", "model_field_components_and_rate",
@@ -99,13 +100,17 @@ class ModelFieldCommand(NamedTuple):
 
 
 def _mm(A, B):
-    """A @ B as broadcast-multiply-and-sum: under vmap it stays elementwise (fusible) instead
-    of becoming a batched matrix product of 3 × 3 blocks."""
-    return jnp.sum(A[:, :, None] * B[None, :, :], axis=1)
+    """A @ B of 3 × 3 blocks written out as sums of products: under vmap it stays elementwise
+    (fusible) instead of becoming a batched matrix product — and without a reduce op, which
+    XLA:CPU runs ~20× slower in float32 over a trailing batch (2048 swimmers: 3.4 ms against
+    0.16 ms for the magnet-frame blocks of a frame)."""
+    return jnp.stack([jnp.stack([A[i, 0] * B[0, j] + A[i, 1] * B[1, j] + A[i, 2] * B[2, j] for j in range(3)])
+                      for i in range(3)])
 
 
 def _mv(A, v):
-    return jnp.sum(A * v[None, :], axis=1)
+    """A @ v (3 × 3 by 3) as sums of products (see :func:`_mm`)."""
+    return jnp.stack([A[i, 0] * v[0] + A[i, 1] * v[1] + A[i, 2] * v[2] for i in range(3)])
 
 
 def axial_mobility(C_magnet):
@@ -150,7 +155,8 @@ _HARMONICS = np.arange(1.0, 3.0)  # wobble harmonics n = 1, 2 (the rate has no h
 
 def _wobble(cos_c, sin_c, psi):
     """δ(ψ) = Σ_n c_n cos nψ + s_n sin nψ, n = 1, 2 (world rotation vector, rad)."""
-    return cos_c @ jnp.cos(_HARMONICS * psi) + sin_c @ jnp.sin(_HARMONICS * psi)
+    n = jnp.asarray(_HARMONICS, jnp.result_type(psi))
+    return cos_c @ jnp.cos(n * psi) + sin_c @ jnp.sin(n * psi)
 
 
 def model_field_components_and_rate(cmd: ModelFieldCommand, t_s):
@@ -262,7 +268,7 @@ def model_field_at(cmd: ModelFieldCommand, t_s):
 
 def model_field_and_rate(cmd: ModelFieldCommand, t_s):
     """(B, dB/dt) of :func:`model_field_at` (T, T/s): forward mode in t per swimmer."""
-    t = jnp.asarray(t_s, dtype=jnp.result_type(float))
+    t = as_float(t_s)
 
     def one(c):
         return jax.jvp(lambda tt: _model_field_single(c, tt), (t,), (jnp.ones_like(t),))
@@ -282,7 +288,7 @@ def model_field_table(cmd: ModelFieldCommand, ts_s):
 
 def _node_times(cmd: ModelFieldCommand, ts_s):
     """The times (nodes,) shaped (nodes, 1[, ...]) to broadcast against the command's batch axes."""
-    ts = jnp.asarray(ts_s, dtype=jnp.result_type(float))
+    ts = as_float(ts_s)
     return ts.reshape(ts.shape + (1,) * jnp.ndim(cmd.freq_Hz))
 
 
@@ -316,11 +322,11 @@ def model_field(params: SwimmerParams, x_B, freq_Hz, B0_T, Omega_y_rad_s, Omega_
     Cm = _mm(_mm(Q.T, C), Q)
     DTm = _mm(_mm(Q.T, D.T), Q)
     if include_force:
-        F_w = jnp.asarray(params.disturbance_force_N) - jnp.asarray(params.net_weight_N) * jnp.array([0.0, 0.0, 1.0])
+        F_w = jnp.asarray(params.disturbance_force_N) - jnp.asarray(params.net_weight_N) * jnp.array([0.0, 0.0, 1.0], dtype)
         Td_w = jnp.asarray(params.disturbance_torque_N_m)
     else:
-        F_w = jnp.zeros(3)
-        Td_w = jnp.zeros(3)
+        F_w = jnp.zeros(3, dtype)
+        Td_w = jnp.zeros(3, dtype)
     F_w, Td_w = F_w.astype(dtype), Td_w.astype(dtype)
     e1, e2 = rotation_basis(x)
     omega_s = Omega_y_rad_s * e1 + Omega_z_rad_s * e2
@@ -363,8 +369,9 @@ def model_field(params: SwimmerParams, x_B, freq_Hz, B0_T, Omega_y_rad_s, Omega_
     a_n = jnp.stack([m0[1] * e1 + m0[2] * e2, 0.5 * (m1[1] + m2[2]) * e1 + 0.5 * (m1[2] - m2[1]) * e2], axis=1)
     b_n = jnp.stack([-m0[2] * e1 + m0[1] * e2, 0.5 * (m2[1] - m1[2]) * e1 + 0.5 * (m1[1] + m2[2]) * e2], axis=1)
     rate = TWO_PI * f
-    wob_cos = -b_n / (_HARMONICS * rate)
-    wob_sin = a_n / (_HARMONICS * rate)
+    harm = jnp.asarray(_HARMONICS, dtype)
+    wob_cos = -b_n / (harm * rate)
+    wob_sin = a_n / (harm * rate)
     if not predict_axis:
         wob_cos, wob_sin = 0.0 * wob_cos, 0.0 * wob_sin
     # the measured axis sits on the wobble: start the mean axis at x_k − δ(ψ_k) × x_k
@@ -382,7 +389,7 @@ def model_field(params: SwimmerParams, x_B, freq_Hz, B0_T, Omega_y_rad_s, Omega_
 def synchronous_quat(params: SwimmerParams, x_B, phase_rad, freq_Hz, B0_T):
     """Body quaternion with axis ``x_B`` and the magnet at its steady lag behind a field of
     phase ``phase_rad`` (magnet angle φ − α in the heading basis): a steady-synchronous start."""
-    x = normalize(jnp.asarray(x_B, dtype=jnp.result_type(float)))
+    x = normalize(as_float(x_B))
     alpha = lag_angle_rad(params, freq_Hz, B0_T)
     RM, _, _ = _magnet_frame(x, phase_rad - alpha)
     Q, _ = magnet_rotation(params)
