@@ -61,10 +61,11 @@ def closed_loop_dtype(dtype: str, synthesis: str, mobility_ref, *, brownian=Fals
     A float32 request the swimmer's magnitudes cannot hold is a ValueError naming ``--dtype``."""
     if dtype not in LOOP_DTYPES:
         raise ValueError(f"--dtype must be one of {LOOP_DTYPES}; got {dtype!r}")
-    fits = float(np.max(np.abs(np.asarray(mobility_ref)))) <= MOBILITY_MAX_FLOAT32
+    largest = float(np.max(np.abs(np.asarray(mobility_ref))))
+    fits = largest <= MOBILITY_MAX_FLOAT32
     if dtype == "float32" and not fits:
         raise ValueError(f"--dtype float32: this swimmer's mobility entries reach "
-                         f"{float(np.max(np.abs(np.asarray(mobility_ref)))):.3g} (SI), beyond float32's range in the "
+                         f"{largest:.3g} (SI), beyond float32's range in the "
                          f"model synthesis's products (limit {MOBILITY_MAX_FLOAT32:g}); use --dtype float64")
     if dtype == "float32" and sensing != "gaussian":
         raise ValueError("--dtype float32 runs with the Gaussian sensing model only (the camera model is float64); "

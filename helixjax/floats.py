@@ -11,7 +11,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-__all__ = ["as_float", "float_dtype", "cast_floats", "eps", "tiny"]
+__all__ = ["as_float", "float_dtype", "cast_floats", "tiny"]
 
 
 def float_dtype(*xs):
@@ -20,27 +20,18 @@ def float_dtype(*xs):
     return dt if jnp.issubdtype(dt, jnp.floating) else jnp.result_type(float)
 
 
-def as_float(x, like=None):
-    """``x`` as a float array: its own float type, that of ``like`` when given, else the default."""
-    if like is not None:
-        return jnp.asarray(x, dtype=float_dtype(like))
+def as_float(x):
+    """``x`` as a float array: its own float type if it has one, else the default float type."""
     a = jnp.asarray(x)
-    return a if jnp.issubdtype(a.dtype, jnp.floating) else a.astype(jnp.result_type(float))
+    return a.astype(float_dtype(a))
 
 
 def cast_floats(tree, dtype):
     """Every floating leaf of ``tree`` cast to ``dtype`` (integer, bool and key leaves unchanged)."""
     def f(a):
-        if a is None:
-            return a
         a = jnp.asarray(a)
         return a.astype(dtype) if jnp.issubdtype(a.dtype, jnp.floating) else a
     return jax.tree_util.tree_map(f, tree)
-
-
-def eps(x):
-    """Machine epsilon of the float type of ``x`` (dtype-aware numerical guards)."""
-    return jnp.finfo(float_dtype(x)).eps
 
 
 def tiny(x, float64_value=1e-300):

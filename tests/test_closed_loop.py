@@ -113,6 +113,24 @@ def test_float32_loop_stays_within_1um_of_float64():
     assert np.max(dev) <= 1e-6, dev
 
 
+def test_guards_keep_guarding_in_float32():
+    """floats.tiny: 1e-300 in float64 (the values the law always used), float32's smallest normal
+    in float32, where 1e-300 rounds to 0: the law's conditioning ratio and the climb bound's
+    speed √(v² + tiny) stay finite, with finite gradients, at G = 0 and v = 0 in both types."""
+    from helixjax.floats import tiny
+
+    assert tiny(jnp.zeros(2)) == 1e-300
+    assert tiny(jnp.zeros(2, jnp.float32)) == float(jnp.finfo(jnp.float32).tiny)
+    assert float(jnp.float32(1e-300)) == 0.0  # what the old guard was in float32
+    for dt in (jnp.float64, jnp.float32):
+        G = jnp.zeros((2, 2), dt)
+        rcond = jnp.abs(G[0, 0] * G[1, 1] - G[0, 1] * G[1, 0]) / (0.5 * jnp.sum(G * G) + tiny(G))
+        assert rcond.dtype == dt and float(rcond) == 0.0
+        speed = lambda v: jnp.sqrt(v * v + tiny(v))  # noqa: E731
+        g = jax.grad(speed)(jnp.zeros((), dt))
+        assert np.isfinite(float(speed(jnp.zeros((), dt)))) and np.isfinite(float(g)), (dt, g)
+
+
 def test_closed_loop_dtype_rule():
     """`--dtype auto`: float32 for the model synthesis of a swimmer whose SI magnitudes fit it
     (shm), float64 for the paper synthesis (round-off decides its sign switches), Brownian
