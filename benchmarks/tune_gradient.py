@@ -3,9 +3,9 @@
 The objective of ``helixjax tune`` (control/tune/: smooth surrogate, batch of scenarios,
 shm preset, straight line, the tuner's physics step) evaluated (a) forward only, (b) value +
 gradient in reverse mode with the substeps of each frame rematerialised and the
-controller's residuals kept (the tuner's default, RolloutConfig(checkpoint="physics")),
+controller's residuals kept (``--grad-mode reverse``, RolloutConfig(checkpoint="physics")),
 (c) reverse mode without checkpointing, (d) forward mode with all P tangents in one program
-(``jacfwd``), (e) forward mode as P calls of one compiled single-tangent jvp (``jvp``).  For each: compile time, run time (best of ``--repeats``) and the peak
+(``jacfwd``, the tuner's default), (e) forward mode as P calls of one compiled single-tangent jvp (``jvp``).  For each: compile time, run time (best of ``--repeats``) and the peak
 memory XLA plans for the compiled program (``compiled.memory_analysis()``: temporaries +
 arguments + outputs; CPU has no device memory stats).  The last line printed is one JSON
 object.

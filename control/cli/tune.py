@@ -62,7 +62,7 @@ def register(sub) -> None:
     p.add_argument("--grad-mode", choices=("reverse", "forward"), default=D.grad_mode,
                    help="forward mode, all gain tangents in one program (default; compiles faster here) or "
                         "reverse mode with per-frame checkpointing")
-    p.add_argument("--no-checkpoint", action="store_true", help="do not rematerialise frames (more memory)")
+    p.add_argument("--no-checkpoint", action="store_true", help="reverse mode: do not rematerialise frames (more memory)")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.set_defaults(func=_main)
 

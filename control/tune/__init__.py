@@ -72,17 +72,17 @@ Surrogates: the gradient uses ``FollowConfig(smooth=True)`` (tanh for sign(u1) a
 sign of (31), softplus clips, smooth |Ω| limit, log-sum-exp coil scaling, also in the
 loop's coil log that the effort and saturation terms read).  Physics step:
 ``dt_scale`` × the preset's recommended step (8 ms for shm instead of 2 ms, as ``follow``; the RMS of the
-rollout changes by < 1 µm, docs/tuning.md).  Memory: ``RolloutConfig(checkpoint=True)``
-rematerialises each camera frame in the reverse pass; :func:`estimate_grad_bytes` checks a
+rollout changes by < 1 µm, docs/tuning.md).  Memory: in reverse mode ``RolloutConfig(checkpoint="physics")``
+rematerialises each camera frame's substeps; :func:`estimate_grad_bytes` checks a
 run against the available RAM before compiling.
 
-Gradient modes: ``grad_mode="reverse"`` (default) — value_and_grad through the rollout with
-the substeps of each frame rematerialised and the controller's residuals kept per frame
-(RolloutConfig(checkpoint="physics")); cost independent of P; measured with the lean
-controller (benchmarks/controller.py, batch 4, 10 s): 1.21 s per gradient against 1.42 s
-for forward mode, and a compile of 84 s against 163 s; ``grad_mode="forward"`` — forward
-mode with the P tangents batched in one program (jacfwd: the primal once, the tangent ops
-on (P, N) arrays); memory independent of the horizon.
+Gradient modes: ``grad_mode="forward"`` (default) — forward mode with the P tangents batched
+in one program (jacfwd: the primal once, the tangent ops on (P, N) arrays), no checkpoint;
+memory independent of the horizon; ``grad_mode="reverse"`` — value_and_grad through the
+rollout with the substeps of each frame rematerialised and the controller's residuals kept
+per frame (RolloutConfig(checkpoint="physics")); cost independent of P.  Measured
+(benchmarks/tune_gradient.py, batch 4, 10 s, 2-core CPU, one run): forward 0.36 s per
+gradient (5.5× the objective), compile 69 s; reverse 0.67 s (10.3×), compile 86 s.
 
 Modules: :mod:`.settings` (TuneSettings, checks, physics step and frames), :mod:`.params`
 (θ ↔ gains, the climb bound), :mod:`.scenarios` (training and worst-case starts),

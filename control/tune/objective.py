@@ -89,9 +89,11 @@ class Tuner:
         self.n_frames, self.substeps = n_frames, substeps
         self.n_eval = evaluation_frames(s)
         # reverse mode: the substeps of each frame are rematerialised, the controller's
-        # residuals kept per frame (rollout's "physics" policy, benchmarks/controller.py)
-        self.rcfg = RolloutConfig(dt_s=dt, substeps=substeps, n_frames=n_frames,
-                                  checkpoint="physics" if s.checkpoint else False)
+        # residuals kept per frame (rollout's "physics" policy, benchmarks/controller.py).
+        # Forward mode stores no residuals: a checkpoint there only costs (its jvp keeps the
+        # remat boundary, which XLA does not fuse across: 0.54 s against 0.36 s per gradient)
+        ckpt = "physics" if s.checkpoint and s.grad_mode == "reverse" else False
+        self.rcfg = RolloutConfig(dt_s=dt, substeps=substeps, n_frames=n_frames, checkpoint=ckpt)
         self.rcfg_eval = RolloutConfig(dt_s=dt, substeps=substeps, n_frames=self.n_eval, brownian=bool(info.brownian))
 
         sensor = SensorConfig().scaled(settings_length_scale(s))  # the camera noise at the swimmer's scale, as follow's

@@ -43,8 +43,8 @@ class TuneSettings(NamedTuple):
     disturbance_frac: float = 0.02  # max |F_dist| / net weight
     heldout_chunks: int = 2  # held-out scenarios = heldout_chunks × batch (other seed)
     random_search_factor: float = math.log(3.0)  # kd log-uniform ×/÷ e^factor around the start, ζ uniform in the box
-    grad_mode: str = "reverse"  # "reverse" (substeps rematerialised; faster here) or "forward" (batched tangents)
-    checkpoint: bool = True
+    grad_mode: str = "forward"  # "forward" (batched tangents; faster to compile and run here) or "reverse"
+    checkpoint: bool = True  # reverse mode: rematerialise each frame's substeps (forward mode keeps nothing)
     dt_s: float | None = None  # physics step; None: dt_scale × the preset's recommended
     memory_fraction: float = 0.5  # estimated peak must stay below this fraction of available RAM
     zeta_box: tuple = (0.7, 2.0)  # damping-ratio range of (T1)
@@ -150,9 +150,9 @@ def check_settings(s: TuneSettings, info=None, gains=None):
         if need > limit:
             raise ValueError(
                 f"the gradient of {s.batch} rollouts × {n_frames} frames × {substeps} steps "
-                f"({'checkpointed' if s.checkpoint else 'not checkpointed'}) needs ~{need / 2**30:.2f} GiB, above the "
+                f"({s.grad_mode} mode{', checkpointed' if s.checkpoint and s.grad_mode == 'reverse' else ''}) needs ~{need / 2**30:.2f} GiB, above the "
                 f"limit {limit / 2**30:.2f} GiB ({s.memory_fraction:.0%} of available RAM): shorten --horizon-s or "
-                f"reduce --batch" + ("" if s.checkpoint else ", or enable checkpointing"))
+                f"reduce --batch" + ("" if s.checkpoint or s.grad_mode == "forward" else ", or enable checkpointing"))
         # the evaluation keeps the whole logged trajectory (≈ 2 kB per frame·swimmer)
         need_eval = BYTES_FIXED + evaluation_frames(s) * s.batch * 2_000
         if need_eval > limit:
