@@ -84,6 +84,24 @@ def test_general_inversion_equals_paper_29_where_paper_holds():
         np.testing.assert_allclose(ours, paper, rtol=1e-7)
 
 
+def test_regularised_2x2_solve_equals_numpy_and_is_zero_without_input():
+    """(29)'s solve (GᵀG + λI)⁻¹Gᵀr equals numpy's; at G = 0 exactly (λ² underflows) it gives 0
+    with finite derivatives, not 0/0."""
+    from helixjax.control.law.feedback import _solve2
+
+    rng = np.random.default_rng(3)
+    for scale in (1e-9, 1e-3, 1.0, 1e4):
+        G, r, reg = scale * rng.normal(size=(2, 2)), rng.normal(size=2), 1e-6
+        lam = reg * np.sum(G * G) + 1e-300
+        ref = np.linalg.solve(G.T @ G + lam * np.eye(2), G.T @ r)
+        np.testing.assert_allclose(_solve2(jnp.asarray(G), jnp.asarray(r), reg), ref, rtol=1e-9)
+    zero, r = jnp.zeros((2, 2)), jnp.array([0.3, -0.2])
+    np.testing.assert_array_equal(_solve2(zero, r, 1e-6), 0.0)
+    for jac in (jax.jacfwd(lambda G: _solve2(G, r, 1e-6))(zero), jax.jacrev(lambda G: _solve2(G, r, 1e-6))(zero),
+                jax.jacfwd(lambda rr: _solve2(zero, rr, 1e-6))(r)):
+        assert np.all(np.isfinite(np.asarray(jac)))
+
+
 @pytest.mark.parametrize("name", ["line", "helix"])
 def test_large_initial_errors_converge(name):
     """From outside the chained form's domain — facing backwards (θde = 2.5, −2.9), pointing

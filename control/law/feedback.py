@@ -189,7 +189,11 @@ def _wrap(a):
 
 
 def _solve2(G, r, reg):
-    """(GᵀG + λ I)⁻¹ Gᵀ r, λ = reg ‖G‖²_F + tiny (1e-300 in float64; closed-form 2×2)."""
+    """(GᵀG + λ I)⁻¹ Gᵀ r, λ = reg ‖G‖²_F + tiny (1e-300 in float64; closed-form 2×2).
+
+    At G = 0 exactly the determinant λ² underflows to 0 (so did 0/0 = NaN): there the
+    solution is 0 (no input reaches the chained form, none is commanded), with a finite
+    gradient (the division only sees det > 0)."""
     lam = reg * jnp.sum(G * G) + tiny(G)
     a00 = G[0, 0] * G[0, 0] + G[1, 0] * G[1, 0] + lam
     a11 = G[0, 1] * G[0, 1] + G[1, 1] * G[1, 1] + lam
@@ -197,7 +201,8 @@ def _solve2(G, r, reg):
     b0 = G[0, 0] * r[0] + G[1, 0] * r[1]
     b1 = G[0, 1] * r[0] + G[1, 1] * r[1]
     det = a00 * a11 - a01 * a01
-    return jnp.stack([a11 * b0 - a01 * b1, a00 * b1 - a01 * b0]) / det
+    ok = det > 0
+    return jnp.where(ok, jnp.stack([a11 * b0 - a01 * b1, a00 * b1 - a01 * b0]) / jnp.where(ok, det, 1.0), 0.0)
 
 
 def _fallback(params, q, frame, v, smooth):
