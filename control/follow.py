@@ -29,7 +29,9 @@ paper's Table 2 measures (RMS and SD of d_y, d_z, θde, θie; the angles against
 the swimmer must have with its point on the path) over the steady part (arc length ≥ half
 the path and ≥ 2 mm before its end), on the true pose and (``measured_``) on the camera's
 measurement, plus ``swimmers_in_steady_part`` and ``converged_fraction`` (swimmers whose
-distance stays below 0.5 mm over the second half of their steady part).  Files: trajectory.csv
+distance stays below 0.5 mm over the second half of their steady part).  With ``--model``,
+``model_plant_C_rel_diff`` = ‖C_model − C_plant‖_F / ‖C_plant‖_F, and a warning above 10 %: the
+model then describes another swimmer than the simulated one.  Files: trajectory.csv
 (per swimmer and frame: O_G, the chosen point, errors, coil currents and voltages),
 reference.csv (``s_m,x_m,y_m,z_m`` every ≤ 0.5 mm), summary.json, paths.png.
 """
@@ -40,6 +42,7 @@ import json
 import math
 import os
 import time
+import warnings
 
 import jax
 import jax.numpy as jnp
@@ -77,7 +80,18 @@ from .scenarios import (
 from .actuation.coils import default_coils, limited_field_fn
 from .actuation.sensing import SensorConfig
 
-__all__ = ["run_follow", "write_reference_csv"]
+__all__ = ["run_follow", "write_reference_csv", "model_plant_rotational_difference", "MODEL_PLANT_WARN_FRACTION"]
+
+
+MODEL_PLANT_WARN_FRACTION = 0.10  # identified models are within a few % of their swimmer (docs/identify.md)
+
+
+def model_plant_rotational_difference(model_params, plant_params):
+    """‖C_model − C_plant‖_F / ‖C_plant‖_F of the rotational mobility blocks (at the reference
+    viscosity; dimensionless): how far the controller's model is from the simulated swimmer."""
+    Cm = np.asarray(model_params.mobility_ref, dtype=np.float64)[3:, 3:]
+    Cp = np.asarray(plant_params.mobility_ref, dtype=np.float64)[3:, 3:]
+    return float(np.linalg.norm(Cm - Cp) / np.linalg.norm(Cp))
 
 
 def run_follow(path_name="line", preset="shm", plant="magnetic", open_loop=False, batch=4, seed=0, out="out/follow",
@@ -167,6 +181,15 @@ def run_follow(path_name="line", preset="shm", plant="magnetic", open_loop=False
                             delta_theta_i_rad=float(fp.law.delta_theta_i_rad), reference_offset_m=o, s_start_m=s_start)
     visc = info.viscosity_Pa_s * np.ones(batch)
     plant_params = true_params if plant_params_fn is None else plant_params_fn(true_params)
+    model_plant_c_diff = None
+    if model_file is not None:
+        model_plant_c_diff = model_plant_rotational_difference(model_params, plant_params)
+        if model_plant_c_diff > MODEL_PLANT_WARN_FRACTION:
+            warnings.warn(
+                f"{model_file}: its rotational mobility C differs from the simulated plant's (preset {preset!r}) by "
+                f"{model_plant_c_diff:.0%} (Frobenius): `follow` simulates the preset's swimmer and steers it with "
+                "that model. A model identified from another swimmer (e.g. the demo's own truth) does not describe "
+                "it; pass the matching --preset, or leave out --model.", stacklevel=2)
     params_b = plant_params._replace(viscosity_Pa_s=jnp.asarray(visc))
     key = jax.random.PRNGKey(seed)
     di, dd = float(fp.law.delta_theta_i_rad), float(fp.law.delta_theta_d_rad)
@@ -222,6 +245,7 @@ def run_follow(path_name="line", preset="shm", plant="magnetic", open_loop=False
                "duration_s": float(t[-1]), "path_length_m": L, "freq_Hz": float(fp.freq_Hz),
                "delta_theta_i_rad": di, "gains": {k: float(getattr(fp.law, k)) for k in GAIN_KEYS},
                "lam_T_s_per_rad": float(fp.lam_T_s_per_rad), "model": model_file or f"preset {preset} (true)",
+               "model_plant_C_rel_diff": model_plant_c_diff,
                "sensing": sensing if sensing == "gaussian" else f"camera ({cameras})",
                "predict_latency": None if open_loop or plant == "kinematic" else float(predict_latency),
                "dtype": None if open_loop or plant == "kinematic" else loop_dtype,

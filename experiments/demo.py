@@ -182,7 +182,7 @@ def _report(out, truth, fit, gains_path, rows, rows_default, t_identify, t_tune,
              "preset's ×1.15, with c13 a further ×1.4 (`helixjax.experiments.demo.true_swimmer`), so that "
              "identification has something to find. `model.json` describes that swimmer: "
              "`helixjax follow --model model.json` simulates the preset's own swimmer, which that model "
-             "does not describe (the loop then settles ~0.2 rad off in θie on the sinusoid); "
+             "does not describe (it warns; the loop then settles ~0.2 rad off in θie on the sinusoid); "
              "without `--model`, `follow` steers the preset with its own model.", "",
              "## Identified parameters against the truth", "",
              "| parameter | identified ± std | truth | error |", "|---|---|---|---|"]

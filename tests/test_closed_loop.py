@@ -215,3 +215,30 @@ def test_follow_cli_kinematic_plant(tmp_path):
     assert s["rms_d_y_m"] < 1e-5 and s["rms_d_z_m"] < 1e-5
     assert (tmp_path / "paths.png").stat().st_size > 10_000
     assert (tmp_path / "trajectory.csv").read_text().startswith("swimmer,t_s,x_m")
+
+
+def test_follow_warns_when_the_model_file_is_another_swimmer(tmp_path):
+    """`follow --model` with a model of another swimmer (the demo's truth: C ×1.15, c13 ×1.4 more)
+    than the simulated preset: a warning naming the file and summary.json's
+    ``model_plant_C_rel_diff`` (‖ΔC‖_F / ‖C‖_F); the same model against its own swimmer: none."""
+    import json
+    import warnings
+
+    from helixjax.experiments.demo import true_swimmer
+    from helixjax.model_file import model_from_mobility, write_model
+
+    truth, info = true_swimmer("shm")
+    path = tmp_path / "model.json"
+    write_model(path, model_from_mobility(np.asarray(truth.mobility_ref), reference_viscosity_Pa_s=info.reference_viscosity_Pa_s,
+                                          magnetic_moment_A_m2=info.magnetic_moment_A_m2, operating_frequency_Hz=2.3))
+    kw = dict(plant="kinematic", batch=1, duration_s=0.2, write=False, progress=False, model_file=str(path))
+    with pytest.warns(UserWarning, match=r"model\.json: its rotational mobility C differs .* by 1[5-9]%"):
+        s, _ = F.run_follow("line", "shm", **kw)
+    C0, C1 = np.asarray(presets.preset("shm")[0].mobility_ref)[3:, 3:], np.asarray(truth.mobility_ref)[3:, 3:]
+    assert s["model_plant_C_rel_diff"] == pytest.approx(np.linalg.norm(C1 - C0) / np.linalg.norm(C0), rel=1e-9)
+    assert 0.15 < s["model_plant_C_rel_diff"] < 0.2
+    json.dumps(s)  # summary.json stays serialisable
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        s, _ = F.run_follow("line", "shm", plant_params_fn=lambda p: p._replace(mobility_ref=truth.mobility_ref), **kw)
+    assert s["model_plant_C_rel_diff"] == pytest.approx(0.0, abs=1e-12)

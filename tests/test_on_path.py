@@ -141,7 +141,11 @@ def test_tracked_point_on_the_reference_default_gains(path_name, tmp_path):
 def test_tracked_point_on_the_helix_with_tuned_gains_and_an_identified_model(tuned_gains_file, tmp_path):
     model = os.path.join(os.path.dirname(__file__), "..", "experiments", "results", "c_study_model.json")
     out = str(tmp_path / "helix_tuned_model")
-    s, _ = F.run_follow("helix", batch=2, seed=4, out=out, gains_file=tuned_gains_file, model_file=model)
+    # that model is identified from the demo's truth (C 15 % off the preset simulated here):
+    # `follow` says so, and the loop still holds the helix within 0.2 mm with it
+    with pytest.warns(UserWarning, match="differs from the simulated plant's"):
+        s, _ = F.run_follow("helix", batch=2, seed=4, out=out, gains_file=tuned_gains_file, model_file=model)
+    assert 0.1 < s["model_plant_C_rel_diff"] < 0.2
     rms, _, _ = steady_rms_from_files(out)
     assert rms <= 0.2e-3, rms
 
