@@ -40,8 +40,11 @@ import numpy as np
 __all__ = ["run_demo", "true_swimmer"]
 
 
+TRUE_C_SCALE, TRUE_C13_EXTRA = 1.15, 1.4  # the demo's truth: the preset's C × 1.15, c13 a further × 1.4
+
+
 def true_swimmer(preset="shm"):
-    """The demo's 'true' swimmer: the preset with C ×1.15 and c13 a further ×1.4."""
+    """The demo's 'true' swimmer: the preset with C ×TRUE_C_SCALE and c13 a further ×TRUE_C13_EXTRA."""
     import jax.numpy as jnp
 
     from helixjax import presets
@@ -49,8 +52,8 @@ def true_swimmer(preset="shm"):
     params, info = presets.preset(preset)
     M = np.array(params.mobility_ref, dtype=float)
     C = M[3:, 3:].copy()
-    C *= 1.15
-    C[0, 2] = C[2, 0] = 1.4 * C[0, 2]
+    C *= TRUE_C_SCALE
+    C[0, 2] = C[2, 0] = TRUE_C13_EXTRA * C[0, 2]
     M[3:, 3:] = C
     return params._replace(mobility_ref=jnp.asarray(M)), info
 
@@ -179,7 +182,7 @@ def _report(out, truth, fit, gains_path, rows, rows_default, t_identify, t_tune,
              "(see `helixjax demo --help`). All units SI; distances in the tables in "
              f"{_unit(preset)[1]}.", "",
              f"The simulated 'true' swimmer is NOT the `{preset}` preset: its rotational mobility C is the "
-             "preset's ×1.15, with c13 a further ×1.4 (`helixjax.experiments.demo.true_swimmer`), so that "
+             f"preset's ×{TRUE_C_SCALE:g}, with c13 a further ×{TRUE_C13_EXTRA:g} (`helixjax.experiments.demo.true_swimmer`), so that "
              "identification has something to find. `model.json` describes that swimmer: "
              "`helixjax follow --model model.json` simulates the preset's own swimmer, which that model "
              "does not describe (it warns; the loop then settles ~0.2 rad off in θie on the sinusoid); "

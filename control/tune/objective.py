@@ -15,7 +15,8 @@ from helixjax.scale import swimmer_scale
 
 from .params import apply_log_gains, apply_theta, climb_bound, log_gains_from_theta
 from .scenarios import Scenarios
-from .settings import TuneSettings, check_settings, evaluation_frames, physics_step, settings_length_scale
+from .settings import (TuneSettings, check_settings, evaluation_frames, physics_step, rollout_checkpoint,
+                       settings_length_scale)
 from ..closed_loop import FollowConfig, chosen_point_offset_m, follow_rollout, true_errors
 from ..on_path import scaled_steering_path
 from ..scenarios import default_predict_latency
@@ -88,12 +89,7 @@ class Tuner:
                                                fp0.law.delta_theta_i_rad, settings_length_scale(s)).path
         self.n_frames, self.substeps = n_frames, substeps
         self.n_eval = evaluation_frames(s)
-        # reverse mode: the substeps of each frame are rematerialised, the controller's
-        # residuals kept per frame (rollout's "physics" policy, benchmarks/controller.py).
-        # Forward mode stores no residuals: a checkpoint there only costs (its jvp keeps the
-        # remat boundary, which XLA does not fuse across: 0.54 s against 0.36 s per gradient)
-        ckpt = "physics" if s.checkpoint and s.grad_mode == "reverse" else False
-        self.rcfg = RolloutConfig(dt_s=dt, substeps=substeps, n_frames=n_frames, checkpoint=ckpt)
+        self.rcfg = RolloutConfig(dt_s=dt, substeps=substeps, n_frames=n_frames, checkpoint=rollout_checkpoint(s))
         self.rcfg_eval = RolloutConfig(dt_s=dt, substeps=substeps, n_frames=self.n_eval, brownian=bool(info.brownian))
 
         sensor = SensorConfig().scaled(settings_length_scale(s))  # the camera noise at the swimmer's scale, as follow's

@@ -13,7 +13,7 @@ from .params import check_initial_gains, theta_names, zeta_of_gains
 from ..scenarios import FRAME_RATE_HZ
 from ..synthesis import check_synthesis
 
-__all__ = ["TuneSettings", "DEFAULTS", "DEG", "scaled_settings", "settings_length_scale", "physics_step", "training_frames", "evaluation_frames", "check_settings"]
+__all__ = ["TuneSettings", "DEFAULTS", "DEG", "scaled_settings", "settings_length_scale", "physics_step", "training_frames", "evaluation_frames", "rollout_checkpoint", "check_settings"]
 
 DEG = math.pi / 180.0
 
@@ -103,6 +103,14 @@ def evaluation_frames(s: TuneSettings):
     return int(math.ceil(max(s.validate_horizon_s, s.horizon_s) * FRAME_RATE_HZ - 1e-9))
 
 
+def rollout_checkpoint(s: TuneSettings):
+    """The training rollout's checkpoint policy: reverse mode with ``checkpoint`` rematerialises
+    each frame's substeps ("physics", the controller's residuals kept per frame); forward mode
+    stores no residuals, and a checkpoint there only costs (its remat boundary survives the jvp
+    and XLA does not fuse across it: 0.54 s against 0.36 s per gradient, docs/tuning.md)."""
+    return "physics" if s.checkpoint and s.grad_mode == "reverse" else False
+
+
 def check_settings(s: TuneSettings, info=None, gains=None):
     """ValueError for bad settings, before anything is compiled (the memory check needs ``info``)."""
     check_synthesis(s.synthesis, "--synthesis")
@@ -150,7 +158,7 @@ def check_settings(s: TuneSettings, info=None, gains=None):
         if need > limit:
             raise ValueError(
                 f"the gradient of {s.batch} rollouts × {n_frames} frames × {substeps} steps "
-                f"({s.grad_mode} mode{', checkpointed' if s.checkpoint and s.grad_mode == 'reverse' else ''}) needs ~{need / 2**30:.2f} GiB, above the "
+                f"({s.grad_mode} mode{', checkpointed' if rollout_checkpoint(s) else ''}) needs ~{need / 2**30:.2f} GiB, above the "
                 f"limit {limit / 2**30:.2f} GiB ({s.memory_fraction:.0%} of available RAM): shorten --horizon-s or "
                 f"reduce --batch" + ("" if s.checkpoint or s.grad_mode == "forward" else ", or enable checkpointing"))
         # the evaluation keeps the whole logged trajectory (≈ 2 kB per frame·swimmer)
