@@ -3,7 +3,7 @@ tune-gradient cost (issue: the closed loop at the plant's speed).
 
 * throughput: simulated swimmer-seconds per wall second of the closed loop (shm, straight
   line, tracked point on the path, 25 Hz camera, default settings of ``helixjax follow``:
-  ``CLOSED_LOOP_DT_SCALE`` × the preset's step, the float type of ``--dtype auto``: float32
+  ``closed_loop_physics_step`` (3 substeps per frame for the model synthesis, 5 for the paper's), the float type of ``--dtype auto``: float32
   for the model synthesis, float64 for the paper's; the model's float64 run beside it),
   model-based and paper synthesis, compile excluded (the second call of the compiled program);
 * ``reference_deviation_m``: max over swimmers of |final position − that of the old
@@ -114,12 +114,12 @@ def main():
     n = args.batch
     st = S.initial_states(path, n, rng, delta_theta_i_rad=float(fp.law.delta_theta_i_rad))
     frames = int(round(args.seconds * S.FRAME_RATE_HZ))
-    sub = max(1, int(round(1.0 / (S.FRAME_RATE_HZ * S.CLOSED_LOOP_DT_SCALE * info.recommended_dt_s))))
     k = jax.random.PRNGKey(1)
     for syn in ("model", "paper"):
         finals = {}
         auto = S.closed_loop_dtype("auto", syn, params.mobility_ref)  # `helixjax follow`'s default float type
         out[f"dtype_default_{syn}"] = auto
+        _, sub = S.closed_loop_physics_step(syn, info)  # `helixjax follow`'s default step
         runs = [("default", sub, auto)] + ([("default_float64", sub, "float64")] if auto != "float64" else [])
         for label, substeps, dtype in runs + [("reference", 20, "float64")]:
             rcfg = RolloutConfig(dt_s=1.0 / (S.FRAME_RATE_HZ * substeps), substeps=substeps, n_frames=frames)
@@ -131,7 +131,7 @@ def main():
             if label == "default":
                 out[f"closed_loop_swimmer_seconds_per_s_{syn}"] = n * args.seconds / el
                 out[f"compile_s_follow_{syn}"] = comp
-                out["substeps_default"] = substeps
+                out[f"substeps_default_{syn}"] = substeps
             else:
                 out[f"{label}_swimmer_seconds_per_s_{syn}"] = n * args.seconds / el
             print(f"closed loop ({syn}, {label}: {substeps} substeps, {dtype}) batch {n}: {el:.2f} s for {args.seconds} s → "

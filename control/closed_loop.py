@@ -28,7 +28,7 @@ from helixjax import paths
 from helixjax.error_kinematics import ErrorState, errors_from_pose
 from helixjax.heading import axis_from_disturbance, disturbance_direction, heading_angular_velocity
 from helixjax.plant import PlantState
-from helixjax.rollout import RolloutConfig, rollout, zero_command
+from helixjax.rollout import RolloutConfig, rollout
 from helixjax.rotations import axis_from_angles, body_axes
 from helixjax.swimmer import SwimmerParams
 
@@ -285,13 +285,11 @@ def follow_rollout(params: SwimmerParams, state0: PlantState, follow_params: Fol
     return rollout(params, state0, rollout_config, field_fn=field_fn, controller=controller, ctrl_state=ctrl_state, key=key)
 
 
-def follow_carry(state0: PlantState, follow_params: FollowParams, path, frame_period_s: float,
-                 config: FollowConfig = FollowConfig(), s0_m=None, per_swimmer_params=False, coils=None, key=None):
-    """``(state, ctrl_state, command)`` at the start of a run, for :func:`follow_piece`: the
-    controller state of :func:`follow_start` and a zero command (the first frame replaces it)."""
-    controller, _ = make_follow_controller(path, config, frame_period_s, coils)
-    ctrl_state = follow_start(state0, follow_params, path, config, s0_m, per_swimmer_params)
-    return state0, ctrl_state, zero_command(controller, ctrl_state, state0, key)
+def follow_carry(state0: PlantState, follow_params: FollowParams, path, config: FollowConfig = FollowConfig(),
+                 s0_m=None, per_swimmer_params=False):
+    """``(state, ctrl_state, None)`` at the start of a run, for :func:`follow_piece`: the
+    controller state of :func:`follow_start` (no command: each frame makes its own)."""
+    return state0, follow_start(state0, follow_params, path, config, s0_m, per_swimmer_params), None
 
 
 def follow_piece(params: SwimmerParams, carry, path, rollout_config: RolloutConfig, config: FollowConfig = FollowConfig(),

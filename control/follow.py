@@ -75,7 +75,7 @@ from .open_loop import open_loop_program
 from .rig import DEFAULT_SAMPLES_PER_FRAME, RigLoop, make_rig_controller
 from .synthesis import check_synthesis
 from .scenarios import (
-    CLOSED_LOOP_DT_SCALE, closed_loop_dtype, default_follow_params, default_gains, default_predict_latency,
+    closed_loop_dtype, closed_loop_physics_step, default_follow_params, default_gains, default_predict_latency,
     initial_states, make_path
 )
 from .actuation.coils import default_coils, limited_field_fn
@@ -158,9 +158,8 @@ def run_follow(path_name="line", preset="shm", plant="magnetic", open_loop=False
     s_start = 0.01 * sc.length
     T = duration_s if duration_s is not None else 1.1 * (L - s_start) / float(fp.speed_m_s) + 4.0 * sc.time
     n_frames = int(math.ceil(T * fr))
-    dt = CLOSED_LOOP_DT_SCALE * info.recommended_dt_s
-    substeps = max(1, int(round(1.0 / (fr * dt))))
-    cfg = RolloutConfig(dt_s=1.0 / (fr * substeps), substeps=substeps, n_frames=n_frames,
+    dt_s, substeps = closed_loop_physics_step(synthesis, info, fr)
+    cfg = RolloutConfig(dt_s=dt_s, substeps=substeps, n_frames=n_frames,
                         brownian=bool(info.brownian))
     if progress and (n_frames * substeps * max(batch, 1) > 2e8 or T > 600.0):
         print(f"[follow] {T:.0f} s simulated × {batch} swimmers at {cfg.dt_s * 1e3:.3g} ms steps: this is a long run",
@@ -233,6 +232,7 @@ def run_follow(path_name="line", preset="shm", plant="magnetic", open_loop=False
     summary = {"path": path_name, "preset": preset, "plant": plant, "open_loop": bool(open_loop),
                "synthesis": None if (open_loop or plant == "kinematic") else synthesis, "batch": batch, "seed": seed,
                "duration_s": float(t[-1]), "path_length_m": L, "freq_Hz": float(fp.freq_Hz),
+               "physics_step_s": float(cfg.dt_s), "physics_steps_per_frame": int(cfg.substeps),
                "delta_theta_i_rad": di, "gains": {k: float(getattr(fp.law, k)) for k in GAIN_KEYS},
                "lam_T_s_per_rad": float(fp.lam_T_s_per_rad), "model": model_file or f"preset {preset} (true)",
                "model_plant_C_rel_diff": model_plant_c_diff,
@@ -342,11 +342,11 @@ def _closed_loop(params, state0, fp, path, cfg, fcfg, key, progress=False, desc=
         # the classic fusion emitters: the closed loop compiled 7-37 % faster, run time within the
         # VM's drift (benchmarks/README.md, "Compile options")
         opts = fast_compile_options() or None
-        _JIT_CACHE["start"] = jax.jit(follow_carry, static_argnames=("frame_period_s", "config"))
+        _JIT_CACHE["start"] = jax.jit(follow_carry, static_argnames=("config",))
         _JIT_CACHE["piece"] = jax.jit(follow_piece, static_argnames=("rollout_config", "config"), compiler_options=opts)
     n, K = cfg.n_frames, FRAMES_PER_PIECE
     piece_cfg = cfg._replace(n_frames=K)
-    carry = _JIT_CACHE["start"](state0, fp, path, frame_period_s=cfg.frame_period_s, config=fcfg, key=key)
+    carry = _JIT_CACHE["start"](state0, fp, path, config=fcfg)
     pieces = []
     bar = tqdm(total=n, desc=desc, unit="frame", leave=False) if progress else None
     for frame0 in range(0, n, K):

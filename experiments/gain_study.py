@@ -40,7 +40,7 @@ def run_gain_study(out_dir, gains_file=None, preset="shm", kd_scales=(0.25, 1.0,
     from helixjax.rollout import RolloutConfig
 
     from helixjax.control.closed_loop import FollowConfig, follow_rollout, true_errors
-    from helixjax.control.scenarios import CLOSED_LOOP_DT_SCALE, FRAME_RATE_HZ, default_follow_params, initial_states, make_path
+    from helixjax.control.scenarios import FRAME_RATE_HZ, closed_loop_physics_step, default_follow_params, initial_states, make_path
     from helixjax.control.law import Gains
     from helixjax.control.on_path import on_path_setup
 
@@ -71,8 +71,8 @@ def run_gain_study(out_dir, gains_file=None, preset="shm", kd_scales=(0.25, 1.0,
     law = fpb.law._replace(kd1_per_m2=jnp.asarray(g0.kd1_per_m2 * sc[:, 0]), kd2_per_m2=jnp.asarray(g0.kd2_per_m2 * sc[:, 0]),
                            kt1_per_m=jnp.asarray(g0.kt1_per_m * sc[:, 1]), kt2_per_m=jnp.asarray(g0.kt2_per_m * sc[:, 1]))
     fpb = fpb._replace(law=law)
-    sub = max(1, int(round(1.0 / (FRAME_RATE_HZ * CLOSED_LOOP_DT_SCALE * info.recommended_dt_s))))
-    cfg = RolloutConfig(dt_s=1.0 / (FRAME_RATE_HZ * sub), substeps=sub, n_frames=int(math.ceil(horizon_s * FRAME_RATE_HZ)))
+    dt_s, sub = closed_loop_physics_step(synthesis, info)
+    cfg = RolloutConfig(dt_s=dt_s, substeps=sub, n_frames=int(math.ceil(horizon_s * FRAME_RATE_HZ)))
     fcfg = FollowConfig(synthesis=synthesis)
     di, ell = float(fp.law.delta_theta_i_rad), on.offset_m
 

@@ -33,7 +33,7 @@ from .swimmer import SwimmerParams, mobility_at
 CHECKPOINT_POLICIES = (False, True, "frame", "physics", "substeps")
 
 __all__ = ["CHECKPOINT_POLICIES", "RolloutConfig", "Trajectory", "rollout", "simulate_open_loop", "check_batch", "expand_shared",
-           "batched_controller", "zero_command"]
+           "batched_controller"]
 
 
 class RolloutConfig(NamedTuple):
@@ -130,15 +130,6 @@ def batched_controller(controller: Callable, batch: tuple) -> Callable:
     return ctrl
 
 
-def zero_command(controller: Callable, ctrl_state, state0: PlantState, key=None, t0_s: float = 0.0):
-    """A command of the structure ``controller`` emits, all zeros: the scan carry's initial
-    command (the controller replaces it at the first frame).  Traces one controller call."""
-    ctrl = batched_controller(controller, tuple(state0.position_m.shape[1:]))
-    key = jax.random.PRNGKey(0) if key is None else key
-    _, command, _ = jax.eval_shape(ctrl, ctrl_state, state0, t0_s, key)
-    return jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype), command)
-
-
 def rollout(
     params: SwimmerParams,
     state0: PlantState,
@@ -171,7 +162,8 @@ def rollout(
     frame — frame k starts at ``t0_s + k T_f`` and draws its noise from ``fold_in(key, k)`` —
     and ``return_carry=True`` returns ``(trajectory, carry)``, ``carry = (state, ctrl_state,
     command)`` at the end, to pass back as ``state0``, ``ctrl_state``, ``command`` with
-    ``frame0 + n_frames``: the pieces are the frames of one long rollout.
+    ``frame0 + n_frames``: the pieces are the frames of one long rollout (with a controller
+    the command is None: each frame makes its own, and a ``command`` passed in is not used).
     """
     _validate_config(config)
     batch = check_batch(params, state0)
@@ -247,25 +239,25 @@ def rollout(
         return PlantState(jnp.stack(p), jnp.stack(q)), flog
 
     def frame(carry, k_index):
-        state, c, cmd = carry
+        # with a controller the command is made afresh each frame and not carried (the scan
+        # carry needs no command structure up front: no extra trace of the controller)
+        state, c = carry
         t = jnp.asarray(t0_s + k_index * config.frame_period_s, fdtype)  # k_index: the frame's index in the whole run
         k_frame = jax.random.fold_in(key, k_index)
         k_ctrl, k_plant = jax.random.split(k_frame)
-        log = None
+        log, cmd = None, command
         if ctrl is not None:
             c, cmd, log = ctrl(c, state, t, k_ctrl)
         state, flog = physics(state, t, cmd, k_plant)
         if isinstance(log, dict) and isinstance(flog, dict):
             log = {**log, **flog}  # the field's own log of the frame (e.g. coil currents at its start)
-        return (state, c, cmd), (state, log)
+        return (state, c), (state, log)
 
     if config.checkpoint in ("physics", "substeps"):
         physics = jax.checkpoint(physics)
     body = jax.checkpoint(frame) if config.checkpoint in (True, "frame") else frame
-    if ctrl is not None and command is None:
-        command = zero_command(controller, ctrl_state, state0, key, t0_s)  # the scan carry's structure
-    init = (state0, ctrl_state, command)
-    carry, (states, logs) = jax.lax.scan(body, init, frame0 + jnp.arange(config.n_frames))
+    (state, c), (states, logs) = jax.lax.scan(body, (state0, ctrl_state), frame0 + jnp.arange(config.n_frames))
+    carry = (state, c, None if ctrl is not None else command)
     t = t0_s + (frame0 + jnp.arange(config.n_frames + 1)) * config.frame_period_s
     pos = jnp.concatenate([state0.position_m[None], states.position_m], axis=0)
     quat = jnp.concatenate([state0.quat[None], states.quat], axis=0)

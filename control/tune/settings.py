@@ -10,7 +10,7 @@ from helixjax.scale import swimmer_scale
 
 from .memory import BYTES_FIXED, estimate_grad_bytes, memory_limit_bytes
 from .params import check_initial_gains, theta_names, zeta_of_gains
-from ..scenarios import FRAME_RATE_HZ
+from ..scenarios import FRAME_RATE_HZ, closed_loop_physics_step
 from ..synthesis import check_synthesis
 
 __all__ = ["TuneSettings", "DEFAULTS", "DEG", "scaled_settings", "settings_length_scale", "physics_step", "training_frames", "evaluation_frames", "rollout_checkpoint", "check_settings"]
@@ -51,7 +51,7 @@ class TuneSettings(NamedTuple):
     climb_bound: bool = True  # keep (T3)
     climb_margin_rad: float = 0.12  # margin to the vertical in (T3): the measured overshoot of (T2) is 0.04–0.09 rad
     validate_horizon_s: float = 20.0  # true-controller evaluation horizon (random search, validation, held-out)
-    dt_scale: float = 4.0  # dt_s = None: dt_scale × preset recommended step (as follow: CLOSED_LOOP_DT_SCALE)
+    dt_scale: float | None = None  # dt_s = None: dt_scale × preset recommended step (None: follow's, scenarios.closed_loop_physics_step)
     length_unit_m: float = 1e-3  # the objective's distance unit: the paper's mm (× σ_L for another swimmer)
     predict_latency: float | None = None  # FollowConfig.predict_latency; None: follow's default for the swimmer
 
@@ -88,8 +88,9 @@ def settings_length_scale(s: TuneSettings) -> float:
 
 def physics_step(s: TuneSettings, info):
     """(dt, substeps): an integer number of physics steps per camera frame."""
-    want = float(s.dt_scale) * float(info.recommended_dt_s) if s.dt_s is None else float(s.dt_s)
-    substeps = max(1, int(round(1.0 / (FRAME_RATE_HZ * want))))
+    if s.dt_s is None:
+        return closed_loop_physics_step(s.synthesis, info, FRAME_RATE_HZ, s.dt_scale)
+    substeps = max(1, int(round(1.0 / (FRAME_RATE_HZ * float(s.dt_s)))))
     return 1.0 / (FRAME_RATE_HZ * substeps), substeps
 
 
@@ -124,6 +125,8 @@ def check_settings(s: TuneSettings, info=None, gains=None):
         raise ValueError(f"heldout_chunks must be ≥ 1; got {s.heldout_chunks}")
     for nm in ("horizon_s", "lr", "log_box", "random_search_factor", "validate_horizon_s", "dt_scale"):
         v = getattr(s, nm)
+        if nm == "dt_scale" and v is None:
+            continue
         if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
             raise ValueError(f"{nm} must be a finite number > 0; got {v!r}")
     if s.validate_horizon_s < s.horizon_s:
