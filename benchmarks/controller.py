@@ -3,7 +3,7 @@ tune-gradient cost (issue: the closed loop at the plant's speed).
 
 * throughput: simulated swimmer-seconds per wall second of the closed loop (shm, straight
   line, tracked point on the path, 25 Hz camera, default settings of ``helixjax follow``:
-  ``closed_loop_physics_step`` (3 substeps per frame for the model synthesis, 5 for the paper's), the float type of ``--dtype auto``: float32
+  ``closed_loop_physics_step`` (5 RK4 substeps of 8 ms per frame for shm), the float type of ``--dtype auto``: float32
   for the model synthesis, float64 for the paper's; the model's float64 run beside it),
   model-based and paper synthesis, compile excluded (the second call of the compiled program);
 * ``reference_deviation_m``: max over swimmers of |final position − that of the old
@@ -119,7 +119,7 @@ def main():
         finals = {}
         auto = S.closed_loop_dtype("auto", syn, params.mobility_ref)  # `helixjax follow`'s default float type
         out[f"dtype_default_{syn}"] = auto
-        _, sub = S.closed_loop_physics_step(syn, info)  # `helixjax follow`'s default step
+        _, sub = S.closed_loop_physics_step(info)  # `helixjax follow`'s default step
         runs = [("default", sub, auto)] + ([("default_float64", sub, "float64")] if auto != "float64" else [])
         for label, substeps, dtype in runs + [("reference", 20, "float64")]:
             rcfg = RolloutConfig(dt_s=1.0 / (S.FRAME_RATE_HZ * substeps), substeps=substeps, n_frames=frames)

@@ -27,31 +27,27 @@ from .law import Gains, make_gains
 from .open_loop import nominal_velocity
 from .synthesis import paper_gain_T_s_per_rad
 
-__all__ = ["PAPER_PATHS", "FRAME_RATE_HZ", "CLOSED_LOOP_DT_SCALE", "BROWNIAN_DT_SCALE", "closed_loop_physics_step", "LOOP_DTYPES", "closed_loop_dtype", "make_path", "initial_states", "default_gains",
+__all__ = ["PAPER_PATHS", "FRAME_RATE_HZ", "CLOSED_LOOP_DT_SCALE", "closed_loop_physics_step", "LOOP_DTYPES", "closed_loop_dtype", "make_path", "initial_states", "default_gains",
            "default_follow_params", "default_predict_latency", "default_gain_length_factor", "start_poses"]
 
 PAPER_PATHS = ("line", "helix", "sinusoid")
 FRAME_RATE_HZ = 25.0
-# physics step of the closed loop, × the preset's recommended (open-loop) step, by synthesis:
-# chosen by the accuracy criterion of benchmarks/controller.py — the final positions after 20 s
-# stay within 1 µm of 20 × 2 ms in float64 (shm, batch 2048, same noise draws).  Model synthesis
-# (float32, its `auto` type; 2026-12-21): 5 × 8 ms max 1.3e-7 m, 4 × 10 ms 1.5e-7 m,
-# 3 × 13.3 ms 3.0e-7 m (helix 5.8e-7, sinusoid 4.5e-7 m at batch 512), 2 × 20 ms 1.55e-6 m
-# (98.9 % within 1 µm: fails) — so 3 substeps, 1.35× the throughput of 5.  Paper synthesis
-# (float64): 5 × 8 ms already max 1.2e-4 m (98.9 % within 1 µm: its sign switching, eq. 31, makes
-# the trajectories depend on round-off), 2 × 20 ms 1.6e-5 m at batch 16: kept at 5.  Brownian
-# (micro) swimmers keep 4× (not measured at longer steps).
-CLOSED_LOOP_DT_SCALE = {"model": 6.0, "paper": 4.0}
-BROWNIAN_DT_SCALE = 4.0
+# physics step of the closed loop, × the preset's recommended (open-loop) step: chosen by the
+# accuracy criterion of benchmarks/controller.py — the final positions after 20 s stay within
+# 1 µm of 20 × 2 ms in float64 (shm, line, batch 2048, same noise draws).  Model synthesis
+# (float32, its `auto` type; 2026-12-21, one draw of starts): 5 × 8 ms max 4.7e-7 m; 4 × 10 ms
+# 9.9e-7 m (no margin); 3 × 13.3 ms 3.2e-6 m (2 of 2048 swimmers beyond 1 µm, median 3.8e-8 m;
+# another draw of starts: 3.0e-7 m — the worst swimmer is the criterion) — so 5 substeps.  Paper
+# synthesis (float64): 5 × 8 ms already max 1.2e-4 m (98.9 % within 1 µm: its sign switching,
+# eq. 31, makes the trajectories depend on round-off).
+CLOSED_LOOP_DT_SCALE = 4.0
 
 
-def closed_loop_physics_step(synthesis: str, info, frame_rate_Hz: float = FRAME_RATE_HZ, dt_scale=None):
+def closed_loop_physics_step(info, frame_rate_Hz: float = FRAME_RATE_HZ, dt_scale=None):
     """``(dt_s, substeps)`` of the closed loop: an integer number of RK4 steps per camera frame,
-    the step nearest ``dt_scale`` × ``info.recommended_dt_s`` (default: CLOSED_LOOP_DT_SCALE of the
-    synthesis, BROWNIAN_DT_SCALE for a Brownian swimmer)."""
-    if dt_scale is None:
-        dt_scale = BROWNIAN_DT_SCALE if info.brownian else CLOSED_LOOP_DT_SCALE[synthesis]
-    substeps = max(1, int(round(1.0 / (frame_rate_Hz * float(dt_scale) * float(info.recommended_dt_s)))))
+    the step nearest ``dt_scale`` (default CLOSED_LOOP_DT_SCALE) × ``info.recommended_dt_s``."""
+    scale = CLOSED_LOOP_DT_SCALE if dt_scale is None else float(dt_scale)
+    substeps = max(1, int(round(1.0 / (frame_rate_Hz * scale * float(info.recommended_dt_s)))))
     return 1.0 / (frame_rate_Hz * substeps), substeps
 
 # float type of the closed loop, by the same criterion (benchmarks/controller.py, batch 2048, shm,

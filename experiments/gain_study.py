@@ -71,7 +71,7 @@ def run_gain_study(out_dir, gains_file=None, preset="shm", kd_scales=(0.25, 1.0,
     law = fpb.law._replace(kd1_per_m2=jnp.asarray(g0.kd1_per_m2 * sc[:, 0]), kd2_per_m2=jnp.asarray(g0.kd2_per_m2 * sc[:, 0]),
                            kt1_per_m=jnp.asarray(g0.kt1_per_m * sc[:, 1]), kt2_per_m=jnp.asarray(g0.kt2_per_m * sc[:, 1]))
     fpb = fpb._replace(law=law)
-    dt_s, sub = closed_loop_physics_step(synthesis, info)
+    dt_s, sub = closed_loop_physics_step(info)
     cfg = RolloutConfig(dt_s=dt_s, substeps=sub, n_frames=int(math.ceil(horizon_s * FRAME_RATE_HZ)))
     fcfg = FollowConfig(synthesis=synthesis)
     di, ell = float(fp.law.delta_theta_i_rad), on.offset_m

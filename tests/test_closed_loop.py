@@ -90,25 +90,20 @@ def test_follow_in_pieces_is_one_rollout():
 
 def test_float32_loop_stays_within_1um_of_float64():
     """The closed loop in the float type of its inputs (helixjax.floats): the model synthesis in
-    float32 at `helixjax follow`'s default physics step for shm (`--dtype auto`,
-    scenarios.closed_loop_physics_step: 3 × 13.3 ms) stays float32 end to end (a float64 leak into
-    the plant's substep carry is a TypeError) and ends within 1 µm of the run in float64 at
-    5 × 8 ms — same start, same noise draws (drawn in the default type, cast) — on the helix,
-    whose steering spline, projection and frame exercise the tabulated path code."""
+    float32 (what `helixjax follow --dtype auto` runs for shm) stays float32 end to end (a
+    float64 leak into the plant's substep carry is a TypeError) and ends within 1 µm of the same
+    run in float64 — same start, same noise draws (drawn in the default type, cast) — on the
+    helix, whose steering spline, projection and frame exercise the tabulated path code."""
     params, info = presets.preset("shm")
     path = S.make_path("helix")
     fp = S.default_follow_params(params, info)
-    # the float64 run: the program of test_follow_in_pieces_is_one_rollout (its compile is shared)
+    # the program of test_follow_in_pieces_is_one_rollout (its float64 compile is shared)
     st = S.initial_states(path, 2, np.random.default_rng(0), delta_theta_i_rad=float(fp.law.delta_theta_i_rad))
-    n = F.FRAMES_PER_PIECE + 7
-    dt_s, sub = S.closed_loop_physics_step("model", info)
-    assert sub < 5  # the default is coarser than the reference run
-    cfgs = {jnp.float64: RolloutConfig(dt_s=0.008, substeps=5, n_frames=n),
-            jnp.float32: RolloutConfig(dt_s=dt_s, substeps=sub, n_frames=n)}
+    cfg = RolloutConfig(dt_s=0.008, substeps=5, n_frames=F.FRAMES_PER_PIECE + 7)
     out = {}
     for dt in (jnp.float64, jnp.float32):
         P, fpd, std, pathd = cast_floats((params, fp, st, path), dt)
-        traj = _FOLLOW_JIT(P, std, fpd, pathd, rollout_config=cfgs[dt], config=FollowConfig("model"), key=jax.random.PRNGKey(3))
+        traj = _FOLLOW_JIT(P, std, fpd, pathd, rollout_config=cfg, config=FollowConfig("model"), key=jax.random.PRNGKey(3))
         assert traj.position_m.dtype == dt and traj.quat.dtype == dt
         out[dt] = np.asarray(traj.position_m, dtype=np.float64)
     assert np.all(np.isfinite(out[jnp.float32]))

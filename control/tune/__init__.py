@@ -71,7 +71,7 @@ first ``VALIDATE_MAX_CHECKS`` passes, the initial gains are kept.
 Surrogates: the gradient uses ``FollowConfig(smooth=True)`` (tanh for sign(u1) and the
 sign of (31), softplus clips, smooth |Ω| limit, log-sum-exp coil scaling, also in the
 loop's coil log that the effort and saturation terms read).  Physics step:
-``dt_scale`` × the preset's recommended step (default: ``follow``'s, 13.3 ms for shm's model synthesis and 8 ms for the paper's instead of 2 ms; the RMS of the
+``dt_scale`` × the preset's recommended step (default: ``follow``'s, 8 ms for shm instead of 2 ms; the RMS of the
 rollout changes by < 1 µm, docs/tuning.md).  Memory: in reverse mode ``RolloutConfig(checkpoint="physics")``
 rematerialises each camera frame's substeps; :func:`estimate_grad_bytes` checks a
 run against the available RAM before compiling.
