@@ -34,7 +34,8 @@ from helixjax.swimmer import SwimmerParams
 
 from .law import LawParams, control_law
 from .synthesis import advance_phase, check_synthesis, frame_command, magnet_rotation, mobility_blocks, synthesis_field_fn
-from .actuation.coils import HelmholtzCoils, apply_limits, default_coils, field_and_rate, limited_field_fn
+from .actuation.coils import (HelmholtzCoils, apply_limits, currents_A, default_coils, field_and_rate, limited_field_fn,
+                              voltages_V)
 from .actuation.sensing import SensorConfig, SensorState, draw_noise, init_sensor, measure
 
 __all__ = ["FollowConfig", "FollowParams", "FollowState", "make_follow_controller", "make_follow_decision", "init_follow_state",
@@ -191,10 +192,13 @@ def make_follow_decision(path, config: FollowConfig, frame_period_s: float, coil
                             smooth_width=config.smooth_sign_width if config.smooth else None)
         coil_log = {}  # with limits the field's frame table logs the applied currents; without, the request's
         if not config.coil_limits:
+            # the request's own currents and voltages (the plant gets the unlimited field); the
+            # saturation flag and scale say where, and how far, it exceeds the coils' limits
             B, dB = field_and_rate(base_fn, cmd, t_s)
             _, clog = apply_limits(coils, B, dB, smooth=config.smooth)
-            coil_log = dict(current_A=clog.current_A, voltage_V=clog.voltage_V, coil_saturated=clog.saturated,
-                            coil_scale=clog.scale)
+            I = currents_A(coils, B)
+            coil_log = dict(current_A=I, voltage_V=voltages_V(coils, I, currents_A(coils, dB)),
+                            coil_saturated=clog.saturated, coil_scale=clog.scale)
         # compensation angles corrected online (an integral action on the distances; the
         # paper's §5.6 observes that feedback "corrects the compensation angle errors"):
         # δ̂ ← δ̂ − γ T_f g (d_y, d_z), bounded; γ = 0 keeps the paper's fixed angles.  The gate g

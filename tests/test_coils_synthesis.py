@@ -455,3 +455,33 @@ def test_stack_by_sum_equals_stack_and_keeps_dtype():
     np.testing.assert_array_equal(kc.stack_by_sum(mixed), jnp.stack(jnp.broadcast_arrays(*mixed)))
     f32 = tuple(x.astype(jnp.float32) for x in c)
     assert kc.stack_by_sum(f32).dtype == jnp.float32
+
+
+def test_unlimited_loop_logs_the_request_s_currents(shm):
+    """With ``coil_limits=False`` the plant gets the unlimited field, and the frame's coil log
+    holds that request's own currents and voltages (I = B/k, U = R I + L dI/dt at the frame
+    start), flagged saturated with the scale the limits would apply — not the scaled currents
+    of the limited field (which it logged before)."""
+    from helixjax.control import scenarios as S
+    from helixjax.control.actuation.sensing import Measurement
+    from helixjax.control.closed_loop import FollowConfig, init_follow_state, make_follow_decision
+    from helixjax.rotations import angles_from_axis, body_axes
+
+    params, info = shm
+    path = S.make_path("line")
+    fp = S.default_follow_params(params, info)
+    st = S.initial_states(path, 1, np.random.default_rng(0), delta_theta_i_rad=float(fp.law.delta_theta_i_rad))
+    st1 = jax.tree_util.tree_map(lambda a: a[:, 0], st)
+    coils = _coils()._replace(current_limit_A=jnp.array([0.3, 0.3, 0.3]))  # the request (~4 mT) exceeds these
+    cfg = FollowConfig("model", coil_limits=False)
+    decide, field_fn = make_follow_decision(path, cfg, 0.04, coils)
+    td, ti = angles_from_axis(body_axes(st1.quat)[0])
+    meas = Measurement(st1.position_m, td, ti, jnp.asarray(True))
+    t = 0.2
+    _, cmd, log = jax.jit(decide)(init_follow_state(st1, 0.01, cfg), fp, meas, t)
+    B, dB = cl.field_and_rate(field_fn, cmd, t)
+    k, R, L = coils.coil_constant_T_per_A, coils.resistance_ohm, coils.inductance_H
+    np.testing.assert_allclose(log["current_A"], B / k, rtol=1e-12, atol=0)
+    np.testing.assert_allclose(log["voltage_V"], R * B / k + L * dB / k, rtol=1e-10, atol=1e-12)
+    assert np.max(np.abs(np.asarray(log["current_A"]))) > 0.3 and bool(log["coil_saturated"])
+    assert 0.0 < float(log["coil_scale"]) < 1.0
