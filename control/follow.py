@@ -99,7 +99,7 @@ def run_follow(path_name="line", preset="shm", plant="magnetic", open_loop=False
                synthesis="model", model_file=None, gains_file=None, duration_s=None, freq_Hz=None,
                plant_overrides=None, progress=True, write=True, plant_params_fn=None, on_path="tracked",
                start_offset_m=None, start_heading_rad=None, sensing="gaussian", cameras=None, camera_rate_Hz=None,
-               predict_latency=None, dtype="auto"):
+               predict_latency=None, dtype="auto", physics_steps=None):
     """Run the follow job; returns ``(summary, arrays)`` (see module docstring).
 
     ``plant_params_fn``: optional ``SwimmerParams -> SwimmerParams`` applied to the simulated
@@ -119,6 +119,9 @@ def run_follow(path_name="line", preset="shm", plant="magnetic", open_loop=False
     ``dtype``: the closed loop's float type, "float32", "float64" or "auto"
     (:func:`.scenarios.closed_loop_dtype`: float32 for the model synthesis where it stays within
     1 µm of the float64 reference, else float64); the errors and the summary are float64.
+    ``physics_steps``: RK4 steps per camera frame (default
+    :func:`.scenarios.closed_loop_physics_step`: the coarsest step meeting the accuracy
+    criterion, 5 for shm at 25 Hz); finer for a check of the default, coarser at your risk.
     """
     require_float64("run_follow")
     check_synthesis(synthesis, "--synthesis")
@@ -130,6 +133,8 @@ def run_follow(path_name="line", preset="shm", plant="magnetic", open_loop=False
         raise ValueError(f"--plant must be 'magnetic' or 'kinematic'; got {plant!r}")
     if batch < 1:
         raise ValueError(f"--batch must be ≥ 1; got {batch}")
+    if physics_steps is not None and not (isinstance(physics_steps, int) and 1 <= physics_steps <= 1000):
+        raise ValueError(f"--physics-steps: RK4 steps per camera frame, an integer in [1, 1000]; got {physics_steps!r}")
     true_params, info = presets.preset(preset, **(plant_overrides or {}))
     loop_dtype = closed_loop_dtype(dtype, synthesis, true_params.mobility_ref, brownian=bool(info.brownian),
                                    sensing=sensing)
@@ -159,6 +164,8 @@ def run_follow(path_name="line", preset="shm", plant="magnetic", open_loop=False
     T = duration_s if duration_s is not None else 1.1 * (L - s_start) / float(fp.speed_m_s) + 4.0 * sc.time
     n_frames = int(math.ceil(T * fr))
     dt_s, substeps = closed_loop_physics_step(info, fr)
+    if physics_steps is not None:
+        dt_s, substeps = 1.0 / (fr * physics_steps), physics_steps
     cfg = RolloutConfig(dt_s=dt_s, substeps=substeps, n_frames=n_frames,
                         brownian=bool(info.brownian))
     if progress and (n_frames * substeps * max(batch, 1) > 2e8 or T > 600.0):
@@ -232,7 +239,8 @@ def run_follow(path_name="line", preset="shm", plant="magnetic", open_loop=False
     summary = {"path": path_name, "preset": preset, "plant": plant, "open_loop": bool(open_loop),
                "synthesis": None if (open_loop or plant == "kinematic") else synthesis, "batch": batch, "seed": seed,
                "duration_s": float(t[-1]), "path_length_m": L, "freq_Hz": float(fp.freq_Hz),
-               "physics_step_s": float(cfg.dt_s), "physics_steps_per_frame": int(cfg.substeps),
+               "physics_step_s": None if plant == "kinematic" else float(cfg.dt_s),
+               "physics_steps_per_frame": None if plant == "kinematic" else int(cfg.substeps),
                "delta_theta_i_rad": di, "gains": {k: float(getattr(fp.law, k)) for k in GAIN_KEYS},
                "lam_T_s_per_rad": float(fp.lam_T_s_per_rad), "model": model_file or f"preset {preset} (true)",
                "model_plant_C_rel_diff": model_plant_c_diff,

@@ -41,7 +41,9 @@ def test_closed_loop_beats_open_loop(plant_fn):
     """§5.5: on the straight line with an unmodelled disturbance, closed loop ≥ 5× better in RMS distance."""
     kw = dict(batch=1, seed=2, write=False, plant_params_fn=plant_fn)
     closed, _ = F.run_follow("line", **kw)
-    opened, _ = F.run_follow("line", open_loop=True, **kw)
+    opened, _ = F.run_follow("line", open_loop=True, physics_steps=10, **kw)  # `--physics-steps` reaches the rollout
+    assert (closed["physics_steps_per_frame"], closed["physics_step_s"]) == (5, pytest.approx(0.008, rel=1e-12))
+    assert (opened["physics_steps_per_frame"], opened["physics_step_s"]) == (10, pytest.approx(0.004, rel=1e-12))
     rms = lambda s: math.hypot(s["rms_d_y_m"], s["rms_d_z_m"])  # noqa: E731
     assert rms(opened) >= 5.0 * rms(closed), (rms(opened), rms(closed))
 
@@ -192,6 +194,9 @@ def test_bad_input_errors():
         F.run_follow("line", preset="nanobot", write=False)
     with pytest.raises(ValueError, match=r"--synthesis must be one of \('paper', 'model'\); got 'bogus'"):
         F.run_follow("line", synthesis="bogus", write=False)  # before any setup work
+    for bad in (0, 2.5, -3):
+        with pytest.raises(ValueError, match=r"--physics-steps: RK4 steps per camera frame"):
+            F.run_follow("line", physics_steps=bad, write=False)
     params, info = presets.preset("shm")
     with pytest.raises(ValueError, match="kd1_per_m2"):
         S.default_follow_params(params, info, gains=Gains(kd1_per_m2=-1.0))

@@ -55,6 +55,10 @@ def register(sub) -> None:
                         "which stays within 1 µm of the float64 reference and is ~1.4× faster, and the paper "
                         "synthesis, Brownian (micro) swimmers and camera sensing in float64; the errors and the "
                         "summary are float64 either way")
+    p.add_argument("--physics-steps", type=int, default=None, metavar="N",
+                   help="RK4 steps of the plant per camera frame (default: the coarsest meeting the accuracy "
+                        "criterion — final positions after 20 s within 1 µm of 20 × 2 ms —, 5 for shm at 25 Hz; "
+                        "recorded in summary.json)")
     p.add_argument("--out", default="out/follow", help="output folder")
     p.set_defaults(func=_main)
 
@@ -74,7 +78,7 @@ def _main(args) -> int:
                       args.synthesis, args.model, args.gains, args.duration_s, args.freq_Hz, on_path=args.on_path,
                       start_offset_m=args.start_offset_m, start_heading_rad=args.start_heading_rad,
                       sensing=args.sensing, cameras=args.cameras, camera_rate_Hz=args.camera_rate_Hz,
-                      predict_latency=args.predict_latency, dtype=args.dtype)
+                      predict_latency=args.predict_latency, dtype=args.dtype, physics_steps=args.physics_steps)
     keys = [k for k in s if k.startswith("rms_") or k.startswith("measured_rms_d")] + [
         "swimmers_in_steady_part", "converged_fraction", "nan_swimmers", "wall_s"] + [
         k for k in ("brownian_floor_m", "rms_distance_over_brownian_floor") if k in s]
