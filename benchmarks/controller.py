@@ -14,7 +14,8 @@ tune-gradient cost (issue: the closed loop at the plant's speed).
   pose in, the frame's 40 coil current/voltage samples out), compiled step alone and through
   ``RigLoop.step`` (input checks, numpy outputs);
 * ``gradient_ratio``: one gradient of the tuner's objective (control/tune/, its default
-  mode) over one forward evaluation of the same batch; compile times of both programs.
+  mode) over one forward evaluation of the same batch (medians of 7 runs each); compile times
+  of both programs.
 
     python benchmarks/controller.py [--batch 2048] [--seconds 20] [--tune-batch 4]
 
@@ -30,15 +31,22 @@ import time
 import numpy as np
 
 
-def _timed(fn, *a):
+def _timed(fn, *a, repeats=1):
+    """(output, compile ≈ first call − a run, run time): the run is the median of ``repeats``
+    calls after the first (this VM's short runs are bimodal, e.g. 36 or 61 ms for the same tune
+    forward evaluation)."""
     import jax
 
     t0 = time.perf_counter()
     out = jax.block_until_ready(fn(*a))
-    t1 = time.perf_counter()
-    out = jax.block_until_ready(fn(*a))
-    t2 = time.perf_counter()
-    return out, (t1 - t0) - (t2 - t1), t2 - t1
+    first = time.perf_counter() - t0
+    runs = []
+    for _ in range(max(1, int(repeats))):
+        t1 = time.perf_counter()
+        out = jax.block_until_ready(fn(*a))
+        runs.append(time.perf_counter() - t1)
+    run = float(np.median(runs))
+    return out, first - run, run
 
 
 def main():
@@ -156,8 +164,8 @@ def main():
         tuner = T.Tuner(pth, fp0, s, info_)
         scen = T.make_scenarios(pth, fp0, tp, info_, s.batch, 0, s)
         theta = T.theta_from_params(fp0, s)
-        _, comp_f, el_f = _timed(lambda: tuner.loss(theta, scen))
-        _, comp_g, el_g = _timed(lambda: tuner.loss_and_grad(theta, scen))
+        _, comp_f, el_f = _timed(lambda: tuner.loss(theta, scen), repeats=7)
+        _, comp_g, el_g = _timed(lambda: tuner.loss_and_grad(theta, scen), repeats=7)
         out.update(gradient_ratio=el_g / el_f, forward_s=el_f, gradient_s=el_g, compile_s_tune_forward=comp_f,
                    compile_s_tune_gradient=comp_g, tune_grad_mode=s.grad_mode)
         print(f"tune ({s.grad_mode} mode, batch {s.batch}, {s.horizon_s:g} s): forward {el_f:.3f} s, gradient "
