@@ -34,8 +34,7 @@ from helixjax.swimmer import SwimmerParams
 
 from .law import LawParams, control_law
 from .synthesis import advance_phase, check_synthesis, frame_command, magnet_rotation, mobility_blocks, synthesis_field_fn
-from .actuation.coils import (HelmholtzCoils, apply_limits, currents_A, default_coils, field_and_rate, limited_field_fn,
-                              voltages_V)
+from .actuation.coils import HelmholtzCoils, apply_limits, default_coils, drive_A_V, field_and_rate, limited_field_fn
 from .actuation.sensing import SensorConfig, SensorState, draw_noise, init_sensor, measure
 
 __all__ = ["FollowConfig", "FollowParams", "FollowState", "make_follow_controller", "make_follow_decision", "init_follow_state",
@@ -196,9 +195,8 @@ def make_follow_decision(path, config: FollowConfig, frame_period_s: float, coil
             # saturation flag and scale say where, and how far, it exceeds the coils' limits
             B, dB = field_and_rate(base_fn, cmd, t_s)
             _, clog = apply_limits(coils, B, dB, smooth=config.smooth)
-            I = currents_A(coils, B)
-            coil_log = dict(current_A=I, voltage_V=voltages_V(coils, I, currents_A(coils, dB)),
-                            coil_saturated=clog.saturated, coil_scale=clog.scale)
+            I, U = drive_A_V(coils, B, dB)
+            coil_log = dict(current_A=I, voltage_V=U, coil_saturated=clog.saturated, coil_scale=clog.scale)
         # compensation angles corrected online (an integral action on the distances; the
         # paper's §5.6 observes that feedback "corrects the compensation angle errors"):
         # δ̂ ← δ̂ − γ T_f g (d_y, d_z), bounded; γ = 0 keeps the paper's fixed angles.  The gate g

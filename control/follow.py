@@ -163,8 +163,9 @@ def run_follow(path_name="line", preset="shm", plant="magnetic", open_loop=False
     s_start = 0.01 * sc.length
     T = duration_s if duration_s is not None else 1.1 * (L - s_start) / float(fp.speed_m_s) + 4.0 * sc.time
     n_frames = int(math.ceil(T * fr))
-    dt_s, substeps = closed_loop_physics_step(info, fr)
-    if physics_steps is not None:
+    if physics_steps is None:
+        dt_s, substeps = closed_loop_physics_step(info, fr)
+    else:
         dt_s, substeps = 1.0 / (fr * physics_steps), physics_steps
     cfg = RolloutConfig(dt_s=dt_s, substeps=substeps, n_frames=n_frames,
                         brownian=bool(info.brownian))

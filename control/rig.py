@@ -35,8 +35,7 @@ import numpy as np
 from helixjax.plant import PlantState
 from helixjax.rotations import axis_from_angles, quat_from_angles
 
-from .actuation.coils import (HelmholtzCoils, currents_A, default_coils, field_table_and_rate, limit_components,
-                              voltages_V)
+from .actuation.coils import HelmholtzCoils, default_coils, drive_A_V, field_table_and_rate, limit_components
 from .actuation.sensing import Measurement
 from .closed_loop import FollowConfig, FollowParams, FollowState, init_follow_state, initial_path_parameter, \
     make_follow_decision
@@ -120,8 +119,7 @@ def make_rig_controller(path, follow_params: FollowParams, config: FollowConfig 
         if config.coil_limits:
             return jnp.stack(Bl, -1), jnp.stack(log.current_A, -1), jnp.stack(log.voltage_V, -1), log.saturated
         # the request as it is (the log still says where it exceeds a limit)
-        I = currents_A(coils, jnp.stack(B))
-        U = voltages_V(coils, I, currents_A(coils, jnp.stack(dB)))
+        I, U = drive_A_V(coils, jnp.stack(B), jnp.stack(dB))
         return jnp.stack(B, -1), jnp.moveaxis(I, 0, -1), jnp.moveaxis(U, 0, -1), log.saturated
 
     def step(state: RigState, position_m, theta_d_rad, theta_i_rad, valid, t_s):

@@ -43,11 +43,13 @@ FRAME_RATE_HZ = 25.0
 CLOSED_LOOP_DT_SCALE = 4.0
 
 
-def closed_loop_physics_step(info, frame_rate_Hz: float = FRAME_RATE_HZ, dt_scale=None):
+def closed_loop_physics_step(info, frame_rate_Hz: float = FRAME_RATE_HZ, dt_scale=None, dt_s=None):
     """``(dt_s, substeps)`` of the closed loop: an integer number of RK4 steps per camera frame,
-    the step nearest ``dt_scale`` (default CLOSED_LOOP_DT_SCALE) × ``info.recommended_dt_s``."""
-    scale = CLOSED_LOOP_DT_SCALE if dt_scale is None else float(dt_scale)
-    substeps = max(1, int(round(1.0 / (frame_rate_Hz * scale * float(info.recommended_dt_s)))))
+    the step nearest ``dt_s`` (default: ``dt_scale``, default CLOSED_LOOP_DT_SCALE, ×
+    ``info.recommended_dt_s``)."""
+    if dt_s is None:
+        dt_s = (CLOSED_LOOP_DT_SCALE if dt_scale is None else float(dt_scale)) * float(info.recommended_dt_s)
+    substeps = max(1, int(round(1.0 / (frame_rate_Hz * float(dt_s)))))
     return 1.0 / (frame_rate_Hz * substeps), substeps
 
 # float type of the closed loop, by the same criterion (benchmarks/controller.py, batch 2048, shm,

@@ -51,6 +51,7 @@ __all__ = [
     "default_coils",
     "currents_A",
     "voltages_V",
+    "drive_A_V",
     "field_and_rate",
     "apply_limits",
     "limit_components",
@@ -171,6 +172,13 @@ def voltages_V(coils: HelmholtzCoils, current_A, dcurrent_dt_A_s):
     """Coil voltages U_i = R_i I_i + L_i dI_i/dt (V), shape (3[, ...])."""
     I = jnp.asarray(current_A)
     return _col(coils.resistance_ohm, I) * I + _col(coils.inductance_H, I) * jnp.asarray(dcurrent_dt_A_s)
+
+
+def drive_A_V(coils: HelmholtzCoils, B_world_T, dB_dt_T_s):
+    """``(I, U)``: the currents I = B/k (A) and voltages U = R I + L Ḃ/k (V) that make the field
+    ``B_world_T`` with rate ``dB_dt_T_s`` (T, T/s; (3[, ...]) arrays), no limits applied."""
+    I = currents_A(coils, B_world_T)
+    return I, voltages_V(coils, I, currents_A(coils, dB_dt_T_s))
 
 
 def field_and_rate(field_fn: Callable, command, t_s):
@@ -339,8 +347,7 @@ def check_field_program(coils: HelmholtzCoils, program, *, field_fn: Callable = 
             fmax = 0.0
         n = int(min(2e6, max(64, samples_per_s * (t1 - t0), 64 * fmax * (t1 - t0))))
         B, dB = _sample_program(field_fn, program, jnp.linspace(t0, t1, n))
-        I = np.asarray(currents_A(coils, jnp.moveaxis(B, 0, -1)))
-        U = np.asarray(voltages_V(coils, I, currents_A(coils, jnp.moveaxis(dB, 0, -1))))
+        I, U = (np.asarray(a) for a in drive_A_V(coils, jnp.moveaxis(B, 0, -1), jnp.moveaxis(dB, 0, -1)))
         I_pk, U_pk = np.abs(I).max(axis=-1), np.abs(U).max(axis=-1)
     if not (np.all(np.isfinite(I_pk)) and np.all(np.isfinite(U_pk))):
         raise ValueError("check_field_program: the field program is not finite")

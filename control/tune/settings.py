@@ -88,10 +88,7 @@ def settings_length_scale(s: TuneSettings) -> float:
 
 def physics_step(s: TuneSettings, info):
     """(dt, substeps): an integer number of physics steps per camera frame."""
-    if s.dt_s is None:
-        return closed_loop_physics_step(info, FRAME_RATE_HZ, s.dt_scale)
-    substeps = max(1, int(round(1.0 / (FRAME_RATE_HZ * float(s.dt_s)))))
-    return 1.0 / (FRAME_RATE_HZ * substeps), substeps
+    return closed_loop_physics_step(info, FRAME_RATE_HZ, s.dt_scale, s.dt_s)
 
 
 def training_frames(s: TuneSettings, info):
