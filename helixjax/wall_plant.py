@@ -135,6 +135,7 @@ def twist(model: WallModel, params: SwimmerParams, p, q, B_world_T):
 def _rk4(model, params, program, field_fn, t, p, q, dt):
     """Classical RK4 on (p, q), q̇ = ½ q ⊗ (0, Ω_B), normalised (order 4, as integrate.qrk4_step)."""
 
+    @jax.jit  # traced once for the four stages (the same shapes): the field and the wall table are long to trace
     def f(tt, pp, qq):
         v, w = twist(model, params, pp, qq, field_fn(program, tt))
         return v, 0.5 * quat_mul(qq, jnp.concatenate([jnp.zeros(1, w.dtype), w]))
@@ -166,6 +167,10 @@ def rollout(model: WallModel, params: SwimmerParams, state0: PlantState, dt_s: f
     envelope gap of each frame's substeps (n_frames, N) and the controller logs (leaves
     (n_frames, ..., N); None without a controller).  jit with static dt_s/substeps/n_frames/
     field_fn/controller.
+
+    The batch is vmapped inside the frame loop (the controller per frame, the RK4 step per
+    substep), not around it: a vmap around the scan re-batches the traced loop bodies, which
+    cost ~5× the trace of the closed loop (18 → ~3 s); the arithmetic is the same.
     """
     if controller is None and command is None:
         raise ValueError("rollout needs a `command` (field program) or a `controller`")
@@ -173,36 +178,40 @@ def rollout(model: WallModel, params: SwimmerParams, state0: PlantState, dt_s: f
     key = jax.random.PRNGKey(0) if key is None else key
     keys = jax.random.split(key, n)
     table = getattr(field_fn, "table", None)  # (helixjax.rollout: a frame table with a log)
+    p_axes = _param_axes(params, n)
 
-    def one(prm, p0, q0, c0, k_i):
-        def frame(carry, k):
-            p, q, c, cmd = carry
-            t = t0_s + k * (substeps * dt_s)
-            log = None
-            if controller is not None:
-                c, cmd, log = controller(c, PlantState(p, q), t, jax.random.fold_in(k_i, k))
-                if isinstance(log, dict) and table is not None:  # the field's own log at the frame start
-                    flog = table(cmd, jnp.reshape(jnp.asarray(t, p.dtype), (1,)))[1]
-                    log = {**log, **flog} if isinstance(flog, dict) else log
+    def decide(c, p, q, t, k_i, k):
+        c, cmd, log = controller(c, PlantState(p, q), t, jax.random.fold_in(k_i, k))
+        if isinstance(log, dict) and table is not None:  # the field's own log at the frame start
+            flog = table(cmd, jnp.reshape(jnp.asarray(t, p.dtype), (1,)))[1]
+            log = {**log, **flog} if isinstance(flog, dict) else log
+        return c, cmd, log
 
-            def sub(i, cc):
-                pp, qq, g = cc
-                pp, qq = _rk4(model, prm, cmd, field_fn, t + i * dt_s, pp, qq, dt_s)
-                return pp, qq, jnp.minimum(g, min_gap_m(model, pp, qq))
+    def step(prm, cmd, t, p, q):
+        p, q = _rk4(model, prm, cmd, field_fn, t, p, q, dt_s)
+        return p, q, min_gap_m(model, p, q)
 
-            p, q, g = jax.lax.fori_loop(0, substeps, sub, (p, q, jnp.asarray(jnp.inf, p.dtype)))
-            return (p, q, c, cmd), (p, q, g, log)
+    decide_b = jax.vmap(decide, in_axes=(-1, -1, -1, None, 0, None), out_axes=-1)
+    step_b = jax.vmap(step, in_axes=(p_axes, None if controller is None else -1, None, -1, -1), out_axes=-1)
 
-        cmd0 = command
+    def frame(carry, k):
+        p, q, c = carry
+        t = t0_s + k * (substeps * dt_s)
+        log, cmd = None, command
         if controller is not None:
-            shape = jax.eval_shape(controller, c0, PlantState(p0, q0), t0_s, k_i)[1]
-            cmd0 = jax.tree_util.tree_map(lambda s_: jnp.zeros(s_.shape, s_.dtype), shape)
-        _, (P, Q, G, logs) = jax.lax.scan(frame, (p0, q0, c0, cmd0), jnp.arange(n_frames))
-        return jnp.concatenate([p0[None], P]), jnp.concatenate([q0[None], Q]), G, logs
+            c, cmd, log = decide_b(c, p, q, t, keys, k)
 
-    c_axes = None if ctrl_state is None else -1
-    return jax.vmap(one, in_axes=(_param_axes(params, n), -1, -1, c_axes, 0), out_axes=-1)(
-        params, state0.position_m, state0.quat, ctrl_state, keys)
+        def sub(i, cc):
+            pp, qq, g = cc
+            pp, qq, gi = step_b(params, cmd, t + i * dt_s, pp, qq)
+            return pp, qq, jnp.minimum(g, gi)
+
+        p, q, g = jax.lax.fori_loop(0, substeps, sub, (p, q, jnp.full((n,), jnp.inf, state0.position_m.dtype)))
+        return (p, q, c), (p, q, g, log)
+
+    p0, q0 = state0.position_m, state0.quat
+    _, (P, Q, G, logs) = jax.lax.scan(frame, (p0, q0, ctrl_state), jnp.arange(n_frames))
+    return jnp.concatenate([p0[None], P]), jnp.concatenate([q0[None], Q]), G, logs
 
 
 def rollout_open_loop(model: WallModel, params: SwimmerParams, state0: PlantState, program, dt_s: float,

@@ -41,6 +41,7 @@ For ``shm`` these give exactly the former fixed defaults (200 Hz, 2 ms, 50 µm, 
 from __future__ import annotations
 
 import csv
+import functools
 import math
 from pathlib import Path
 
@@ -174,6 +175,14 @@ def _field_fn(cmd, t):
     return table[:, i]
 
 
+@functools.partial(jax.jit, static_argnames=("cfg",))
+def _table_rollout(params, state0, command, key, cfg):
+    """The log's rollout under the stage table, compiled once per configuration: the swimmer, the
+    table and the key are arguments (an eager rollout closes over them and compiled anew for each
+    log: ~1 s of a 10 s log's 1.1 s)."""
+    return rollout(params, state0, cfg, command=command, field_fn=_field_fn, key=key)
+
+
 def truth_dict(params: SwimmerParams):
     """The true parameters as plain JSON (mobility at μ_ref, SI)."""
     M = np.asarray(params.mobility_ref)
@@ -232,8 +241,8 @@ def simulate_log(params: SwimmerParams, program, *, duration_s=60.0, rate_Hz=30.
     roll = math.atan2(float(b @ z0), float(b @ y0))
     state0 = PlantState(jnp.asarray(position0_m, dtype=float), quat_from_angles(td0, ti0, roll))
     cfg = RolloutConfig(dt_s=dt, substeps=sub, n_frames=n - 1, integrator="rkmk4", brownian=bool(brownian))
-    tr = rollout(params, state0, cfg, command=(jnp.asarray(table), 2.0 / dt), field_fn=_field_fn,
-                 key=jax.random.PRNGKey(int(seed)) if brownian else None)
+    tr = _table_rollout(params, state0, (jnp.asarray(table), jnp.asarray(2.0 / dt)),
+                        jax.random.PRNGKey(int(seed)) if brownian else None, cfg)
     pos = np.asarray(tr.position_m)  # (n, 3)
     ax = np.asarray(rotate(jnp.asarray(tr.quat).T, jnp.broadcast_to(jnp.array([1.0, 0, 0])[:, None], (3, n))))
     td, ti = (np.asarray(a) for a in angles_from_axis(jnp.asarray(ax)))

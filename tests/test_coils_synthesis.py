@@ -411,7 +411,7 @@ def test_rollout_with_frame_table_equals_pointwise_field(shm):
     from helixjax.control import closed_loop as CL
 
     params, info = shm
-    path = S.make_path("helix")
+    path = S.make_path("line")
     fp = S.default_follow_params(params, info)
     st = S.initial_states(path, 3, np.random.default_rng(0), delta_theta_i_rad=float(fp.law.delta_theta_i_rad))
     rcfg = RolloutConfig(dt_s=0.008, substeps=5, n_frames=30)

@@ -219,7 +219,10 @@ def test_first_update_sees_the_prior_in_noise_units():
 
 def test_kalman_batch_with_its_diffusion_stage_equals_the_loop_over_logs(shm_problem):
     """fit_kalman_batch (vmapped programs, per-log damping, per-log re-basing by the diffusion
-    stage) on two logs = the same fit of each log alone; the per-log bases are the logs' own."""
+    stage) on two logs = the same fit of each log alone; the per-log bases are the logs' own.
+    "Alone" is a batch of two copies of the log (the same compiled programs as the pair: any
+    coupling between batch members — a shared damping, a pooled re-basing — changes the pair's
+    result for a log against its copies')."""
     from helixjax.identify.kalman_fit import fit_kalman_batch
 
     par, base, data, spec, th, Z0 = shm_problem
@@ -235,8 +238,9 @@ def test_kalman_batch_with_its_diffusion_stage_equals_the_loop_over_logs(shm_pro
     kw = dict(diffusion=True, max_iter=8)
     th_b, cov_b, nll_b, _, bases_b, _ = fit_kalman_batch(datas, par, spec, base, T, **kw)
     for b in range(2):
-        one = jax.tree_util.tree_map(lambda x: x[b:b + 1], datas)
+        one = jax.tree_util.tree_map(lambda x: jnp.stack([x[b], x[b]]), datas)
         th_1, cov_1, nll_1, _, bases_1, _ = fit_kalman_batch(one, par, spec, base, T, **kw)
+        np.testing.assert_array_equal(np.asarray(th_1[0]), np.asarray(th_1[1]))
         np.testing.assert_allclose(th_b[b], th_1[0], rtol=1e-5, atol=1e-7)
         np.testing.assert_allclose(nll_b[b], nll_1[0], rtol=1e-9)
         np.testing.assert_allclose(np.asarray(bases_b.L0[b]), np.asarray(bases_1.L0[0]), rtol=1e-6, atol=1e-9)
