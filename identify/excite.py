@@ -41,7 +41,6 @@ For ``shm`` these give exactly the former fixed defaults (200 Hz, 2 ms, 50 µm, 
 from __future__ import annotations
 
 import csv
-import functools
 import math
 from pathlib import Path
 
@@ -53,7 +52,7 @@ from helixjax.fields import FieldTable, field_at, field_table
 from helixjax.logs import Log
 from helixjax.plant import PlantState
 from helixjax.presets import f_step_out_Hz, hold_inclination_rad, min_hold_frequency_Hz, propulsion_speed_per_Hz
-from helixjax.rollout import RolloutConfig, rollout
+from helixjax.rollout import RolloutConfig, simulate_open_loop
 from helixjax.rotations import angles_from_axis, axis_from_angles, quat_from_angles, rotate
 from helixjax.swimmer import SwimmerParams, mobility_at
 
@@ -175,14 +174,6 @@ def _field_fn(cmd, t):
     return table[:, i]
 
 
-@functools.partial(jax.jit, static_argnames=("cfg",))
-def _table_rollout(params, state0, command, key, cfg):
-    """The log's rollout under the stage table, compiled once per configuration: the swimmer, the
-    table and the key are arguments (an eager rollout closes over them and compiled anew for each
-    log: ~1 s of a 10 s log's 1.1 s)."""
-    return rollout(params, state0, cfg, command=command, field_fn=_field_fn, key=key)
-
-
 def truth_dict(params: SwimmerParams):
     """The true parameters as plain JSON (mobility at μ_ref, SI)."""
     M = np.asarray(params.mobility_ref)
@@ -241,8 +232,10 @@ def simulate_log(params: SwimmerParams, program, *, duration_s=60.0, rate_Hz=30.
     roll = math.atan2(float(b @ z0), float(b @ y0))
     state0 = PlantState(jnp.asarray(position0_m, dtype=float), quat_from_angles(td0, ti0, roll))
     cfg = RolloutConfig(dt_s=dt, substeps=sub, n_frames=n - 1, integrator="rkmk4", brownian=bool(brownian))
-    tr = _table_rollout(params, state0, (jnp.asarray(table), jnp.asarray(2.0 / dt)),
-                        jax.random.PRNGKey(int(seed)) if brownian else None, cfg)
+    # compiled once per configuration (the swimmer, the table and the key are arguments; an eager
+    # rollout closing over them compiled anew for every log: ~1 s of a 10 s log's 1.1 s)
+    tr = simulate_open_loop(params, state0, (jnp.asarray(table), jnp.asarray(2.0 / dt)), cfg,
+                            key=jax.random.PRNGKey(int(seed)) if brownian else None, field_fn=_field_fn)
     pos = np.asarray(tr.position_m)  # (n, 3)
     ax = np.asarray(rotate(jnp.asarray(tr.quat).T, jnp.broadcast_to(jnp.array([1.0, 0, 0])[:, None], (3, n))))
     td, ti = (np.asarray(a) for a in angles_from_axis(jnp.asarray(ax)))

@@ -238,6 +238,11 @@ def _quat_rot(q):
                      [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
 
 
+def _cross(a, b):
+    """a × b of two 3-vectors (np.cross costs ~50 µs a call here: most of the generator's time)."""
+    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
+
+
 def simulate_ivp(sw, field_t_s, field_B_T, t_frames, q0, rtol=1e-9):
     """Positions of O_G (n, 3) and quaternions (n, 4) at ``t_frames`` (solve_ivp, DOP853)."""
     M = sw["mobility"]
@@ -252,7 +257,7 @@ def simulate_ivp(sw, field_t_s, field_B_T, t_frames, q0, rtol=1e-9):
         s = (t - ft[i]) / (ft[i + 1] - ft[i])
         B = FB[i] * (1 - s) + FB[i + 1] * s
         Bb = Rm.T @ B
-        tw = M @ np.concatenate([Rm.T @ Fw, np.cross(m_b, Bb)])
+        tw = M @ np.concatenate([Rm.T @ Fw, _cross(m_b, Bb)])
         w, x, yq, z = q
         ox, oy, oz = tw[3:]
         qd = 0.5 * np.array([-x * ox - yq * oy - z * oz, w * ox + yq * oz - z * oy,
@@ -318,7 +323,7 @@ def simulate_brownian(sw, field_t_s, field_B_T, t_frames, q0, *, temperature_K, 
     def twist(t, q):
         Rm = _quat_rot(q)
         Fb = Rm.T @ Fw
-        return MP @ np.concatenate([Fb, np.cross(m_b, Rm.T @ field(t)) - np.cross(d, Fb)]), Rm
+        return MP @ np.concatenate([Fb, _cross(m_b, Rm.T @ field(t)) - _cross(d, Fb)]), Rm
 
     q = np.asarray(q0, dtype=float)
     x = _quat_rot(q) @ d
