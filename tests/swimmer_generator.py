@@ -29,6 +29,7 @@ with B(t) the field samples linearly interpolated (log format v1's definition).
 
 from __future__ import annotations
 
+import bisect
 import math
 
 import numpy as np
@@ -246,23 +247,30 @@ def _cross(a, b):
 def simulate_ivp(sw, field_t_s, field_B_T, t_frames, q0, rtol=1e-9):
     """Positions of O_G (n, 3) and quaternions (n, 4) at ``t_frames`` (solve_ivp, DOP853)."""
     M = sw["mobility"]
-    m_b = np.array([0.0, sw["magnetic_moment_A_m2"], 0.0])
-    Fw = np.array([0.0, 0.0, -sw["net_weight_N"]])
     ft, FB = np.asarray(field_t_s), np.asarray(field_B_T)
+    ft_list, FB_list, n_ft = ft.tolist(), FB.tolist(), len(ft)
+    m_y, W = float(sw["magnetic_moment_A_m2"]), float(sw["net_weight_N"])  # m = (0, m_y, 0) body, F = (0, 0, −W) world
 
     def rhs(t, y):
-        q = y[3:] / np.linalg.norm(y[3:])
-        Rm = _quat_rot(q)
-        i = min(max(int(np.searchsorted(ft, t) - 1), 0), len(ft) - 2)
-        s = (t - ft[i]) / (ft[i + 1] - ft[i])
-        B = FB[i] * (1 - s) + FB[i + 1] * s
-        Bb = Rm.T @ B
-        tw = M @ np.concatenate([Rm.T @ Fw, _cross(m_b, Bb)])
-        w, x, yq, z = q
-        ox, oy, oz = tw[3:]
-        qd = 0.5 * np.array([-x * ox - yq * oy - z * oz, w * ox + yq * oz - z * oy,
-                             w * oy + z * ox - x * oz, w * oz + x * oy - yq * ox])
-        return np.concatenate([Rm @ tw[:3], qd])
+        # scalar arithmetic (small numpy arrays cost ~1 µs an operation: most of the solve's time)
+        w, x, yq, z = (float(v) for v in y[3:])
+        inv = 1.0 / math.sqrt(w * w + x * x + yq * yq + z * z)
+        w, x, yq, z = w * inv, x * inv, yq * inv, z * inv
+        Rm = ((1 - 2 * (yq * yq + z * z), 2 * (x * yq - w * z), 2 * (x * z + w * yq)),
+              (2 * (x * yq + w * z), 1 - 2 * (x * x + z * z), 2 * (yq * z - w * x)),
+              (2 * (x * z - w * yq), 2 * (yq * z + w * x), 1 - 2 * (x * x + yq * yq)))
+        i = min(max(bisect.bisect_left(ft_list, t) - 1, 0), n_ft - 2)
+        s = (t - ft_list[i]) / (ft_list[i + 1] - ft_list[i])
+        B = [FB_list[i][k] * (1 - s) + FB_list[i + 1][k] * s for k in range(3)]
+        Bb = [Rm[0][k] * B[0] + Rm[1][k] * B[1] + Rm[2][k] * B[2] for k in range(3)]  # Rᵀ B
+        # wrench: Rᵀ(0, 0, −W) and m × Bb with m = (0, m_y, 0)
+        wrench = np.array([-W * Rm[2][0], -W * Rm[2][1], -W * Rm[2][2], m_y * Bb[2], 0.0, -m_y * Bb[0]])
+        vx, vy, vz, ox, oy, oz = (M @ wrench).tolist()
+        return np.array([Rm[0][0] * vx + Rm[0][1] * vy + Rm[0][2] * vz,
+                         Rm[1][0] * vx + Rm[1][1] * vy + Rm[1][2] * vz,
+                         Rm[2][0] * vx + Rm[2][1] * vy + Rm[2][2] * vz,
+                         0.5 * (-x * ox - yq * oy - z * oz), 0.5 * (w * ox + yq * oz - z * oy),
+                         0.5 * (w * oy + z * ox - x * oz), 0.5 * (w * oz + x * oy - yq * ox)])
 
     dt_field = float(np.median(np.diff(ft)))
     sol = solve_ivp(rhs, (t_frames[0], t_frames[-1]), np.concatenate([np.zeros(3), q0]), method="DOP853",
