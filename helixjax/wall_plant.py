@@ -169,8 +169,9 @@ def rollout(model: WallModel, params: SwimmerParams, state0: PlantState, dt_s: f
     field_fn/controller.
 
     The batch is vmapped inside the frame loop (the controller per frame, the RK4 step per
-    substep), not around it: a vmap around the scan re-batches the traced loop bodies, which
-    cost ~5× the trace of the closed loop (18 → ~3 s); the arithmetic is the same.
+    substep), not around it: a vmap around the scan re-batches the traced loop bodies (the
+    Fig. 9 closed loop's trace under cProfile 18.6 → 9.0 s; 6.5 s with the one traced RK4 stage of
+    :func:`_rk4`); the arithmetic is the same.
     """
     if controller is None and command is None:
         raise ValueError("rollout needs a `command` (field program) or a `controller`")

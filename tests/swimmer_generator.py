@@ -232,11 +232,15 @@ def random_micro_swimmer(rng):
     raise RuntimeError("generator: no acceptable micro swimmer in 200 draws")
 
 
+def _rot_rows(w, x, y, z):
+    """Rows of the rotation matrix of the unit quaternion (w, x, y, z), as tuples of floats."""
+    return ((1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)),
+            (2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)),
+            (2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)))
+
+
 def _quat_rot(q):
-    w, x, y, z = q
-    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-                     [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-                     [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
+    return np.array(_rot_rows(*q))
 
 
 def _cross(a, b):
@@ -256,9 +260,7 @@ def simulate_ivp(sw, field_t_s, field_B_T, t_frames, q0, rtol=1e-9):
         w, x, yq, z = (float(v) for v in y[3:])
         inv = 1.0 / math.sqrt(w * w + x * x + yq * yq + z * z)
         w, x, yq, z = w * inv, x * inv, yq * inv, z * inv
-        Rm = ((1 - 2 * (yq * yq + z * z), 2 * (x * yq - w * z), 2 * (x * z + w * yq)),
-              (2 * (x * yq + w * z), 1 - 2 * (x * x + z * z), 2 * (yq * z - w * x)),
-              (2 * (x * z - w * yq), 2 * (yq * z + w * x), 1 - 2 * (x * x + yq * yq)))
+        Rm = _rot_rows(w, x, yq, z)
         i = min(max(bisect.bisect_left(ft_list, t) - 1, 0), n_ft - 2)
         s = (t - ft_list[i]) / (ft_list[i + 1] - ft_list[i])
         B = [FB_list[i][k] * (1 - s) + FB_list[i + 1][k] * s for k in range(3)]
