@@ -19,6 +19,8 @@ import pytest
 jax = pytest.importorskip("jax")
 jax.config.update("jax_enable_x64", True)
 
+import jax.numpy as jnp  # noqa: E402
+
 from helixjax.control import tune as T  # noqa: E402
 from helixjax.control.law import Gains  # noqa: E402
 
@@ -217,3 +219,21 @@ def test_progress_length_reads_at_the_swimmer_s_scale():
 
     assert _length_str(1.34e-4) == "0.134 mm" and _length_str(2.3e-3) == "2.300 mm"
     assert _length_str(1.2e-6) == "1.20 µm" and _length_str(9.9e-5) == "99.00 µm"
+
+
+def test_theta_tangent_anchor_keeps_the_state_to_the_bit():
+    # the tuner ties the initial state to θ (so the loop's scan is traced once under jvp/vmap):
+    # values, signed zeros and dtypes unchanged, its derivative in θ exactly zero
+    from helixjax.control.tune.objective import _carry_theta_tangent
+    from helixjax.plant import PlantState
+
+    st = PlantState(jnp.asarray([[-0.0, 0.0], [1e-300, -2.5], [np.inf, 3.0]]),
+                    jnp.asarray([[1.0, -0.0], [0.0, 0.5], [-0.0, 0.5], [0.0, 0.7]], dtype=jnp.float32))
+    for th in (jnp.asarray([-1.5, 2.0]), jnp.asarray([0.0, 1.0]), jnp.asarray([-0.0, 1.0])):
+        out = _carry_theta_tangent(st, th)
+        for a, b in zip(out, st):
+            assert a.dtype == b.dtype
+            np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+            np.testing.assert_array_equal(np.signbit(np.asarray(a)), np.signbit(np.asarray(b)))
+        _, tan = jax.jvp(lambda t: _carry_theta_tangent(st, t), (th,), (jnp.ones(2),))
+        assert all(float(jnp.max(jnp.abs(x))) == 0.0 for x in tan)

@@ -60,6 +60,20 @@ def _ax(a):
     return -1 if jnp.ndim(a) > 0 else None
 
 
+def _carry_theta_tangent(state0, theta):
+    """``state0`` − 0·θ₀²: the same values to the bit (z = 0·θ₀² is +0, and x − (+0) = x for every
+    x, −0 included), but under ``jax.jvp`` (and the vmap over the tangent basis) its tangent is
+    a zero array that depends on θ instead of a symbolic zero.  The closed loop's scan carry then
+    starts with the tangent (and batch) structure it has after the first frame, and JAX's
+    fixed-point passes over the scan body — which carries have tangents (``jvp``), which are
+    batched (``vmap``) — stop after one trace instead of re-tracing the frame and its substep
+    loop: tracing the default tune gradient 5.4 → 2.8 s, the same compiled program
+    (benchmarks/README.md, session 12)."""
+    z = 0.0 * jnp.square(theta[0])
+    return jax.tree_util.tree_map(lambda x: x - z.astype(x.dtype) if jnp.issubdtype(x.dtype, jnp.floating) else x,
+                                  state0)
+
+
 def pooled_rms(ms_mm2, unit_m=1e-3):
     """Pooled RMS (m) of per-scenario mean squares (``unit_m``², mm² for the paper's swimmer)."""
     return float(math.sqrt(float(np.mean(ms_mm2)))) * unit_m
@@ -130,7 +144,7 @@ class Tuner:
 
     def _loss_fn(self, theta, state0, plant, key):
         fp = apply_theta(self.fp0, theta, self.s)
-        traj = self._rollout(fp, state0, plant, key, self.smooth_cfg, False)
+        traj = self._rollout(fp, _carry_theta_tangent(state0, theta), plant, key, self.smooth_cfg, False)
         t = objective_terms(traj, self.path, fp, self.rcfg, self.s)
         return t["J"], t
 
