@@ -182,8 +182,10 @@ def rollout(
     ctrl = batched_controller(controller, batch) if controller is not None else None
 
     # a run-time array of ones (not foldable by XLA): dividing the stage rates by it makes
-    # XLA materialise them once instead of recomputing them inside every consumer
-    one = 1.0 + 0.0 * state0.position_m[0]
+    # XLA materialise them once instead of recomputing them inside every consumer.  Never
+    # differentiated (stop_gradient): a state0 that carries a tangent (the tuner's) would
+    # otherwise add a −x·ṫ/one² term to every one of those divisions
+    one = 1.0 + 0.0 * jax.lax.stop_gradient(state0.position_m[0])
     fdtype = state0.position_m.dtype  # the loop's float type (times too): that of the state
     pk = plant_kernel(params, M, one)
     nb = len(batch)
