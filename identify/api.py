@@ -11,6 +11,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
+import warnings
 from typing import NamedTuple
 
 import numpy as np
@@ -20,7 +21,7 @@ import jax.numpy as jnp
 from helixjax.logs import Log, read_log
 from helixjax.model_file import ModelFile, model_from_mobility, read_model
 from helixjax.presets import f_step_out_Hz, held_spin_terms
-from helixjax.swimmer import make_swimmer
+from helixjax.swimmer import BOLTZMANN_J_PER_K, make_swimmer, mobility_at
 
 from . import fit as F
 from .compensation import compensation_or_null
@@ -30,7 +31,7 @@ from .parametrization import (HEADLINE_NAMES, BaseModel, base_model, make_parame
                               physical_values,
                               theta_init)
 from .uncertainty import correlation, delta_method, identifiability_warnings, theta_covariance
-from .windows import build_windows, field_frequency_Hz
+from .windows import build_windows, field_frequency_Hz, field_rotation_axis_at
 
 __all__ = ["FitConfig", "FitResult", "Start", "fit_logs", "fit_windows_batch", "prepare", "problem_for", "starts_for", "start_from_mobility",
            "check_follows_field", "operating_point", "validate_config"]
@@ -133,7 +134,16 @@ def check_follows_field(lg, M, mu_ref, *, name="log"):
     Two tests (either fails → error): (a) the field frequency exceeds 1.25 × the step-out
     frequency of the initial model at every frame; (b) the observed propulsion along the axis
     (velocity minus the model's sedimentation) is below 40 % of the synchronous prediction
-    2πf (D C⁻¹)_xx in ≥ 80 % of the 1 s windows.
+    2πf (D C⁻¹)_xx in ≥ 80 % of the 1 s windows.  The prediction's sign follows the tracked
+    axis x against the field's rotation axis n̂ ∝ B × dB/dt: a synchronous swimmer facing along
+    n̂ spins about +x_B and propels along +x_B; tail-first along its tracked axis (n̂·x < −½: the
+    tracker's head and tail swapped, or a swimmer turned round — at strong rotational diffusion
+    it does) it spins and propels the other way, which is synchronous too: warned for some
+    windows, an error naming the axis when every window is tail-first (what a tracker that swaps
+    head and tail produces; a fit in that reversed frame from a model of the swimmer would start
+    from the wrong lever arm) — unless the log's thermal rotational diffusion (meta.json
+    ``temperature_K``) turns the axis by ≥ ½ rad within a window, so that the swimmer may
+    have turned round before the first one ended (warned then).
     """
     p = _swimmer(M, mu_ref, lg)
     f = field_frequency_Hz(lg.field_t_s, lg.field_B_T)
@@ -152,7 +162,8 @@ def check_follows_field(lg, M, mu_ref, *, name="log"):
     W = float(lg.meta["net_weight_N"])
     rate = float(np.median(np.diff(lg.t_s)))
     per = max(3, int(round(1.0 / rate)))
-    ratios = []
+    n_fr = field_rotation_axis_at(lg.field_t_s, lg.field_B_T, lg.t_s)
+    ratios, tail_first = [], 0
     for s in range(0, lg.n_frames - per + 1, per):
         sl = slice(s, s + per)
         ok = lg.valid[sl]
@@ -163,10 +174,26 @@ def check_follows_field(lg, M, mu_ref, *, name="log"):
         td, ti = np.median(np.unwrap(lg.theta_d_rad[sl][ok])), np.median(lg.theta_i_rad[sl][ok])
         x = np.array([np.cos(ti) * np.cos(td), np.cos(ti) * np.sin(td), np.sin(ti)])
         sed_ax = -W * apar * x[2]
+        facing = -1.0 if float(np.median(n_fr[sl][ok] @ x)) < -0.5 else 1.0
         vp = 2 * np.pi * float(np.median(f_fr[sl])) * k
         if vp > 0:
-            ratios.append((vel @ x - sed_ax) / vp)
+            ratios.append((vel @ x - sed_ax) / (facing * vp))
+            tail_first += facing < 0
     ratios = np.asarray(ratios)
+    where = (f"{name}: the tracked axis points against the field's rotation axis B × dB/dt (the swimmer moves "
+             f"tail-first along it) in {tail_first} of {ratios.size} 1 s windows")
+    # the transverse rotational diffusion over one window (rad): above ~½ rad a swimmer can turn
+    # round before the first window ends, so a log tail-first throughout may be physical
+    Mmu = np.asarray(mobility_at(p))
+    turn_rad = math.sqrt(2.0 * BOLTZMANN_J_PER_K * float(lg.meta.get("temperature_K") or 0.0)
+                         * max(float(Mmu[4, 4]), float(Mmu[5, 5])) * per * rate)
+    if ratios.size >= 3 and tail_first == ratios.size and turn_rad < 0.5:
+        raise ValueError(
+            f"{where}: the tracker probably reports the axis from tail to head — reverse it (θd + π, −θi) — or the "
+            "swimmer swims backwards throughout; nothing fitted")
+    if tail_first:
+        warnings.warn(f"{where}: the swimmer turned round during the log (or the tracker swapped head and tail "
+                      "there); those windows are fitted as tracked", stacklevel=2)
     if ratios.size >= 3 and np.mean(ratios < 0.4) >= 0.8:
         raise ValueError(
             f"{name}: the observed propulsion does not follow the field (median {100 * np.median(ratios):.0f} % of "
@@ -213,14 +240,12 @@ def _meta_number(lg, key, default, *, positive=True, name="log"):
 
 def _check_logs(logs):
     """Cross-log checks: the same folder twice (warned), plausible knowns, one tracked point."""
-    import warnings as _w
-
     seen = {}
     for i, lg in enumerate(logs):
         key = str(lg.path.resolve()) if lg.path is not None else None
         if key is not None and key in seen:
-            _w.warn(f"log {lg.path} is given twice (arguments {seen[key] + 1} and {i + 1}): its frames count twice",
-                    stacklevel=3)
+            warnings.warn(f"log {lg.path} is given twice (arguments {seen[key] + 1} and {i + 1}): its frames count twice",
+                          stacklevel=3)
         seen.setdefault(key, i)
     ells = set()
     for i, lg in enumerate(logs):

@@ -4,6 +4,7 @@ Shapes are shared on purpose so the compiled fit is reused: the 60 s logs (60 wi
 share one compilation, the 10 s logs (coverage study, hand-written log) another.
 """
 
+import dataclasses
 import json
 import math
 import time
@@ -288,3 +289,44 @@ def test_numpy_axes_match_rotations():
     ref = body_axes(quat_from_angles(jnp.asarray(td), jnp.asarray(ti), jnp.zeros(7)))
     for a, b in zip(axes_at_zero_roll(td, ti), ref):
         np.testing.assert_allclose(a, np.asarray(b).T, atol=1e-13)
+
+
+def test_tail_first_along_the_tracked_axis_is_synchronous_and_warned():
+    """check_follows_field judges the propulsion along the tracked axis with the sign the field's
+    rotation axis gives it: the log with its tracked axis reversed throughout (head and tail
+    swapped: θd + π, −θi) is refused with an error naming the axis, not as "past step-out" — unless
+    the log's thermal diffusion can turn the swimmer round within a window; reversed for part of
+    the log (a swimmer that turned round) it is synchronous — warned; a log past step-out is still
+    refused."""
+    import warnings
+    from helixjax.identify import check_follows_field
+
+    p, info = preset("shm")
+    prog = design_excitation(p, B0_T=info.B0_T, duration_s=6.0, seed=0)
+    lg = simulate_log(p, prog, duration_s=6.0, rate_Hz=30.0, seed=1)
+    M, mu = np.asarray(p.mobility_ref), info.reference_viscosity_Pa_s
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # the log as tracked: no warning
+        check_follows_field(lg, M, mu)
+    rev = dataclasses.replace(lg, theta_d_rad=np.arctan2(np.sin(lg.theta_d_rad + np.pi), np.cos(lg.theta_d_rad + np.pi)),
+                              theta_i_rad=-lg.theta_i_rad)
+    with pytest.raises(ValueError, match=r"reversed: the tracked axis points against .* reverse it"):
+        check_follows_field(rev, M, mu, name="reversed")
+    # the same log with a thermal rotational diffusion of ~1 rad per 1 s window (meta.json
+    # temperature_K): a swimmer may turn round before the first window ends — warned, not refused
+    T_flip = 1.0 / (2 * 1.380649e-23 * float(np.max(np.diag(M)[4:])))
+    hot = dataclasses.replace(rev, meta={**rev.meta, "temperature_K": T_flip})
+    with pytest.warns(UserWarning, match=r"in 6 of 6 1 s windows: the swimmer turned round"):
+        check_follows_field(hot, M, mu, name="hot")
+    # reversed from 2 s on (the swimmer turned round, or the tracker swapped there): warned, fitted
+    late = lg.t_s >= 2.0
+    part = dataclasses.replace(lg, theta_d_rad=np.where(late, rev.theta_d_rad, lg.theta_d_rad),
+                               theta_i_rad=np.where(late, rev.theta_i_rad, lg.theta_i_rad))
+    with pytest.warns(UserWarning, match=r"in 4 of 6 1 s windows: the swimmer turned round"):
+        check_follows_field(part, M, mu, name="part")
+    from helixjax.fields import field_table
+    f = 1.6 * info.step_out_Hz
+    so = simulate_log(p, field_table([0.0, 12.0], [f, f], [info.B0_T, info.B0_T], (1.0, 0.0, 0.0)), duration_s=6.0,
+                      rate_Hz=30.0, field_rate_Hz=40 * f, seed=0)
+    with pytest.raises(ValueError, match="step-out"):
+        check_follows_field(so, M, mu)
