@@ -185,8 +185,8 @@ def check_follows_field(lg, M, mu_ref, *, name="log"):
     # the transverse rotational diffusion over one window (rad): above ~½ rad a swimmer can turn
     # round before the first window ends, so a log tail-first throughout may be physical
     Mmu = np.asarray(mobility_at(p))
-    turn_rad = math.sqrt(2.0 * BOLTZMANN_J_PER_K * float(lg.meta.get("temperature_K") or 0.0)
-                         * max(float(Mmu[4, 4]), float(Mmu[5, 5])) * per * rate)
+    temperature_K = max(_meta_number(lg, "temperature_K", 0.0, positive=False, name=name), 0.0)
+    turn_rad = math.sqrt(2.0 * BOLTZMANN_J_PER_K * temperature_K * max(float(Mmu[4, 4]), float(Mmu[5, 5])) * per * rate)
     if ratios.size >= 3 and tail_first == ratios.size and turn_rad < 0.5:
         raise ValueError(
             f"{where}: the tracker probably reports the axis from tail to head — reverse it (θd + π, −θi) — or the "
