@@ -185,7 +185,9 @@ def check_follows_field(lg, M, mu_ref, *, name="log"):
     # the transverse rotational diffusion over one window (rad): above ~½ rad a swimmer can turn
     # round before the first window ends, so a log tail-first throughout may be physical
     Mmu = np.asarray(mobility_at(p))
-    temperature_K = max(_meta_number(lg, "temperature_K", 0.0, positive=False, name=name), 0.0)
+    temperature_K = _meta_number(lg, "temperature_K", 0.0, positive=False, name=name)
+    if temperature_K < 0:
+        raise ValueError(f"{name}/meta.json, key 'temperature_K': must be a finite number ≥ 0 K; got {temperature_K!r}")
     turn_rad = math.sqrt(2.0 * BOLTZMANN_J_PER_K * temperature_K * max(float(Mmu[4, 4]), float(Mmu[5, 5])) * per * rate)
     if ratios.size >= 3 and tail_first == ratios.size and turn_rad < 0.5:
         raise ValueError(

@@ -324,6 +324,9 @@ def test_tail_first_along_the_tracked_axis_is_synchronous_and_warned():
                                theta_i_rad=np.where(late, rev.theta_i_rad, lg.theta_i_rad))
     with pytest.warns(UserWarning, match=r"in 4 of 6 1 s windows: the swimmer turned round"):
         check_follows_field(part, M, mu, name="part")
+    for bad in ("hot", -1.0):  # meta.json temperature_K: a clear error naming the log and the key
+        with pytest.raises(ValueError, match=r"bad/meta.json, key 'temperature_K'"):
+            check_follows_field(dataclasses.replace(lg, meta={**lg.meta, "temperature_K": bad}), M, mu, name="bad")
     from helixjax.fields import field_table
     f = 1.6 * info.step_out_Hz
     so = simulate_log(p, field_table([0.0, 12.0], [f, f], [info.B0_T, info.B0_T], (1.0, 0.0, 0.0)), duration_s=6.0,
