@@ -26,12 +26,12 @@ from helixjax.swimmer import BOLTZMANN_J_PER_K, make_swimmer, mobility_at
 from . import fit as F
 from .compensation import compensation_or_null
 from .convergence import verdict
-from .initial import initial_models
+from .initial import field_rotation_at, initial_models
 from .parametrization import (HEADLINE_NAMES, BaseModel, base_model, make_parametrization, mobility_from_theta,
                               physical_values,
                               theta_init)
 from .uncertainty import correlation, delta_method, identifiability_warnings, theta_covariance
-from .windows import build_windows, field_frequency_Hz, field_rotation_axis_at
+from .windows import build_windows, field_frequency_Hz
 
 __all__ = ["FitConfig", "FitResult", "Start", "fit_logs", "fit_windows_batch", "prepare", "problem_for", "starts_for", "start_from_mobility",
            "check_follows_field", "operating_point", "validate_config"]
@@ -162,7 +162,8 @@ def check_follows_field(lg, M, mu_ref, *, name="log"):
     W = float(lg.meta["net_weight_N"])
     rate = float(np.median(np.diff(lg.t_s)))
     per = max(3, int(round(1.0 / rate)))
-    n_fr = field_rotation_axis_at(lg.field_t_s, lg.field_B_T, lg.t_s)
+    om_fr = field_rotation_at(lg, lg.t_s)[0]  # the field's angular velocity at the frames
+    n_fr = om_fr / np.maximum(np.linalg.norm(om_fr, axis=1, keepdims=True), 1e-300)  # its unit axis (0: not turning)
     ratios, tail_first = [], 0
     for s in range(0, lg.n_frames - per + 1, per):
         sl = slice(s, s + per)

@@ -46,8 +46,8 @@ from typing import NamedTuple
 
 import numpy as np
 
-__all__ = ["InitialModel", "initial_models", "log_kinematics", "fit_propulsion", "fit_steering", "fit_lever_arm",
-           "synchronous_max_frequency_Hz",
+__all__ = ["InitialModel", "initial_models", "log_kinematics", "field_rotation_at", "fit_propulsion", "fit_steering",
+           "fit_lever_arm", "synchronous_max_frequency_Hz",
            "transfer"]
 
 
@@ -79,9 +79,16 @@ def log_kinematics(lg, ell_m=0.0):
     td, ti = lg.theta_d_rad[v], lg.theta_i_rad[v]
     x = np.stack([np.cos(ti) * np.cos(td), np.cos(ti) * np.sin(td), np.sin(ti)], 1)
     p = np.stack([lg.x_m[v], lg.y_m[v], lg.z_m[v]], 1) - ell_m * x
+    omf, bm = field_rotation_at(lg, t)
+    return t, p, x, omf, bm
+
+
+def field_rotation_at(lg, t_s):
+    """(ω_f (len(t), 3) rad/s, |B| (len(t),) T): the field's angular velocity vector (along its
+    rotation axis B × dB/dt) and magnitude at the times ``t_s``, interpolated from the sample
+    intervals of :func:`_field_rotation`."""
     tm, om, bm = _field_rotation(lg)
-    omf = np.stack([np.interp(t, tm, om[:, k]) for k in range(3)], 1)
-    return t, p, x, omf, np.interp(t, tm, bm)
+    return np.stack([np.interp(t_s, tm, om[:, k]) for k in range(3)], 1), np.interp(t_s, tm, bm)
 
 
 def _huber_lstsq(X, y, n_iter=8):

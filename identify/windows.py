@@ -33,7 +33,7 @@ import numpy as np
 import jax.numpy as jnp
 
 
-__all__ = ["WindowData", "WindowSpec", "build_windows", "field_frequency_Hz", "field_rotation_axis_at"]
+__all__ = ["WindowData", "WindowSpec", "build_windows", "field_frequency_Hz"]
 
 
 class WindowData(NamedTuple):
@@ -71,18 +71,6 @@ def field_frequency_Hz(t_s, B_T):
     B = np.asarray(B_T)
     step = np.arctan2(np.linalg.norm(np.cross(B[:-1], B[1:]), axis=1), np.sum(B[:-1] * B[1:], axis=1))
     return step / (2 * np.pi * np.diff(np.asarray(t_s)))
-
-
-def field_rotation_axis_at(t_s, B_T, t_frames_s):
-    """Unit rotation axis n̂ ∝ B × dB/dt of sampled field vectors at the times ``t_frames_s``
-    ((frames, 3); the cross products of consecutive samples, interpolated; 0 where the field
-    does not turn)."""
-    B = np.asarray(B_T)
-    n = np.cross(B[:-1], B[1:])
-    tm = 0.5 * (np.asarray(t_s)[1:] + np.asarray(t_s)[:-1])
-    nf = np.stack([np.interp(t_frames_s, tm, n[:, k]) for k in range(3)], 1)
-    norm = np.linalg.norm(nf, axis=1, keepdims=True)
-    return np.where(norm > 0, nf / np.where(norm > 0, norm, 1.0), 0.0)
 
 
 def _theil_sen(t, y):

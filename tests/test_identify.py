@@ -300,6 +300,7 @@ def test_tail_first_along_the_tracked_axis_is_synchronous_and_warned():
     refused."""
     import warnings
     from helixjax.identify import check_follows_field
+    from helixjax.swimmer import BOLTZMANN_J_PER_K
 
     p, info = preset("shm")
     prog = design_excitation(p, B0_T=info.B0_T, duration_s=6.0, seed=0)
@@ -314,7 +315,7 @@ def test_tail_first_along_the_tracked_axis_is_synchronous_and_warned():
         check_follows_field(rev, M, mu, name="reversed")
     # the same log with a thermal rotational diffusion of ~1 rad per 1 s window (meta.json
     # temperature_K): a swimmer may turn round before the first window ends — warned, not refused
-    T_flip = 1.0 / (2 * 1.380649e-23 * float(np.max(np.diag(M)[4:])))
+    T_flip = 1.0 / (2 * BOLTZMANN_J_PER_K * float(np.max(np.diag(M)[4:])))
     hot = dataclasses.replace(rev, meta={**rev.meta, "temperature_K": T_flip})
     with pytest.warns(UserWarning, match=r"in 6 of 6 1 s windows: the swimmer turned round"):
         check_follows_field(hot, M, mu, name="hot")
